@@ -1,0 +1,17 @@
+# The two commands of the README: `make run` (the main job) and `make test` (the tests).
+.PHONY: setup run test bench lint
+
+setup:
+	@bash scripts/setup.sh
+
+run: setup
+	.venv/bin/multicup plan --scene builtin:bin
+
+test: setup
+	.venv/bin/ruff check .
+	.venv/bin/ruff format --check .
+	.venv/bin/mypy
+	.venv/bin/python -m pytest -q
+
+bench: setup
+	.venv/bin/python bench/plan_bench.py

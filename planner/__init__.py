@@ -1,0 +1,36 @@
+"""multicup planner: multiple-suction-cup grasp planning by 3D convolution of a voxel grid
+with cup-ID-encoded gripper kernels (Jiang et al., Robotics 13(6):85, 2024)."""
+
+from planner.config import PlannerConfig, load_config
+from planner.errors import (
+    ConfigError,
+    GripperError,
+    InputFileError,
+    MulticupError,
+    ResourceLimitError,
+    SceneError,
+)
+from planner.gripper import Gripper, preset_names
+from planner.pipeline import PlanArtifacts, plan
+from planner.result import Grasp, PlanResult, RankedCandidates, StageTrace
+from planner.scene import Scene
+
+__all__ = [
+    "ConfigError",
+    "Grasp",
+    "Gripper",
+    "GripperError",
+    "InputFileError",
+    "MulticupError",
+    "PlanArtifacts",
+    "PlanResult",
+    "PlannerConfig",
+    "RankedCandidates",
+    "ResourceLimitError",
+    "Scene",
+    "SceneError",
+    "StageTrace",
+    "load_config",
+    "plan",
+    "preset_names",
+]

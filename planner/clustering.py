@@ -1,0 +1,114 @@
+"""Stage 8a: clusters of affordable points and the label, distance and orientation maps
+(paper 5.8, Figure 6)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from planner.config import PlannerConfig
+from planner.points import AffordablePoints
+
+
+@dataclass(frozen=True)
+class Clusters:
+    """Objects as clusters of affordable points.
+
+    Attributes:
+        labels: (H, W) int32, 0 = no cluster, 1..L.
+        distance: (H, W) float32, distance of each point to its cluster centroid divided by
+            the cluster's largest such distance, in [0, 1] (1 off clusters).
+        axis: (L + 1, 3) unit major axis per label (row 0 unused).
+        centroid: (L + 1, 3) metres per label (row 0 unused).
+        size: (L + 1,) points per label (row 0: points left unclustered as noise).
+    """
+
+    labels: np.ndarray
+    distance: np.ndarray
+    axis: np.ndarray
+    centroid: np.ndarray
+    size: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return int(self.axis.shape[0] - 1)
+
+
+def _image_components(pts: AffordablePoints, depth: np.ndarray, gap: float) -> np.ndarray:
+    """Connected components of the affordable mask over 4-neighbours, cut at depth gaps."""
+    r0, c0 = pts.pixels.min(axis=0)
+    r1, c1 = pts.pixels.max(axis=0) + 1
+    h, w = int(r1 - r0), int(c1 - c0)
+    depth = depth[r0:r1, c0:c1]
+    node = np.full((h, w), -1, dtype=np.int64)
+    node[pts.pixels[:, 0] - r0, pts.pixels[:, 1] - c0] = np.arange(pts.count)
+    rows, cols = [], []
+    for dr, dc in ((0, 1), (1, 0)):
+        a = node[: h - dr, : w - dc]
+        b = node[dr:, dc:]
+        da = depth[: h - dr, : w - dc]
+        db = depth[dr:, dc:]
+        ok = (a >= 0) & (b >= 0) & (np.abs(da - db) <= gap)
+        rows.append(a[ok])
+        cols.append(b[ok])
+    r = np.concatenate(rows)
+    c = np.concatenate(cols)
+    graph = coo_matrix((np.ones(r.size, dtype=np.int8), (r, c)), shape=(pts.count, pts.count))
+    _, comp = connected_components(graph, directed=False)
+    return comp
+
+
+def _dbscan(pts: AffordablePoints, eps: float, min_points: int) -> np.ndarray:
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.points))
+    return np.asarray(pcd.cluster_dbscan(eps=eps, min_points=max(1, min_points)), dtype=np.int64)
+
+
+def cluster_points(pts: AffordablePoints, depth: np.ndarray, config: PlannerConfig) -> Clusters:
+    """Cluster the affordable points and build the L, D and O maps."""
+    h, w = pts.mask.shape
+    labels_img = np.zeros((h, w), dtype=np.int32)
+    dist_img = np.ones((h, w), dtype=np.float32)
+    if pts.count == 0:
+        return Clusters(
+            labels_img, dist_img, np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1, np.int64)
+        )
+    if config.clustering == "dbscan":
+        comp = _dbscan(pts, config.dbscan_eps, config.dbscan_min_points)
+    else:
+        comp = _image_components(pts, depth, config.cluster_depth_gap)
+    # Relabel: noise and clusters below the minimum size become 0, the rest 1..L by size.
+    valid = comp >= 0
+    sizes = np.bincount(comp[valid]) if valid.any() else np.zeros(0, np.int64)
+    big = np.flatnonzero(sizes >= max(1, config.cluster_min_pixels))
+    big = big[np.argsort(-sizes[big], kind="stable")]
+    remap = np.zeros(max(int(comp.max()) + 1, 1), dtype=np.int64)
+    remap[big] = np.arange(1, big.size + 1)
+    lab = np.where(valid, remap[np.maximum(comp, 0)], 0)
+    n_lab = big.size + 1
+    size = np.bincount(lab, minlength=n_lab)
+    p = pts.points
+    cnt = np.maximum(size, 1)[:, None]
+    centroid = np.stack([np.bincount(lab, p[:, k], n_lab) for k in range(3)], axis=1) / cnt
+    d = np.linalg.norm(p - centroid[lab], axis=1)
+    dmax = np.zeros(n_lab)
+    np.maximum.at(dmax, lab, d)
+    dn = np.where(dmax[lab] > 0, d / np.where(dmax[lab] > 0, dmax[lab], 1.0), 0.0)
+    q = p - centroid[lab]
+    cov = np.empty((n_lab, 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            s = np.bincount(lab, q[:, a] * q[:, b], n_lab) / cnt[:, 0]
+            cov[:, a, b] = s
+            cov[:, b, a] = s
+    _, vecs = np.linalg.eigh(cov)
+    axis = vecs[:, :, 2]
+    rows, cols = pts.pixels[:, 0], pts.pixels[:, 1]
+    on = lab > 0
+    labels_img[rows[on], cols[on]] = lab[on]
+    dist_img[rows[on], cols[on]] = dn[on]
+    return Clusters(labels_img, dist_img, axis, centroid, size)

@@ -1,0 +1,207 @@
+"""Every parameter of the planner, with the defaults of planner-spec.md, loadable from TOML."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Any, Literal, get_args
+
+from planner.errors import ConfigError
+from planner.tomlio import read_toml
+
+Engine = Literal["sparse", "dense"]
+NormalMethod = Literal["image", "open3d"]
+TcpDomain = Literal["padded", "same"]
+NormalCheckMode = Literal["remove", "relax"]
+ClusterMethod = Literal["image", "dbscan"]
+
+_CHOICES: dict[str, tuple[str, ...]] = {
+    "engine": get_args(Engine),
+    "normals": get_args(NormalMethod),
+    "tcp_domain": get_args(TcpDomain),
+    "normal_check": get_args(NormalCheckMode),
+    "clustering": get_args(ClusterMethod),
+}
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Planner parameters. Lengths in metres, angles in degrees.
+
+    Attributes:
+        voxel_size: l, edge of a voxel cell.
+        angle_step_deg: delta-alpha, lattice step of approach directions and yaws.
+        min_points_per_voxel: a cell is occupied when it holds more than this many points.
+        normal_tol_deg: largest angle between a cup's surface normal and the approach axis.
+        theta_max_deg: largest polar angle of a sampled approach direction.
+        min_cups: fewest cups on affordable surface for a multiple-cup grasp.
+        affordance_threshold: a pixel is affordable when its affordance exceeds this (0 means
+            "non-zero", as in the paper).
+        normals: "image" (smoothed central differences of the depth image) or "open3d"
+            (KNN normals oriented towards the camera, the reference).
+        normal_smoothing_px: Gaussian sigma, pixels, for image-space normals.
+        open3d_knn: neighbours for Open3D normals.
+        key_percentile: normal entries whose counts reach this percentile are kept (90: top 10 %).
+        drop_symmetric_yaws: skip yaws that map the cup layout onto itself.
+        engine: "sparse" (bitmasks from occupied cells) or "dense" (torch conv3d, the paper's).
+        tcp_domain: "padded" (TCP cells up to h outside the grid) or "same" (the paper's output).
+        dense_chunk: orientations per conv3d call of the dense engine.
+        contact_tol: largest distance from a cup centre to its nearest affordable point;
+            None means voxel_size * sqrt(3).
+        normal_check: "remove" a candidate with a failing cup (paper) or "relax" (switch the
+            failing cups off and keep the candidate while min_cups remain).
+        clustering: "image" (connected components split at depth gaps) or "dbscan" (Open3D).
+        cluster_depth_gap: neighbouring pixels further apart in depth belong to different clusters.
+        cluster_min_pixels: smaller clusters are treated as noise (label 0).
+        dbscan_eps: Open3D DBSCAN neighbourhood radius.
+        dbscan_min_points: Open3D DBSCAN core-point count.
+        score_tie_tol: scores J within this of a better one tie (J is a sum of three terms in
+            [0, 1] read off pixel maps, so differences this small are lattice noise); ties go
+            to the smaller approach angle.
+        nms: fold a grasp within nms_distance and nms_angle_deg of a better one into it.
+        nms_distance: metres.
+        nms_angle_deg: degrees; None means angle_step_deg.
+        fallback_rotation_weight: metres of trajectory cost per radian of rotation.
+        max_memory_bytes: the planner refuses work that would need more than this.
+    """
+
+    voxel_size: float = 0.005
+    angle_step_deg: float = 10.0
+    min_points_per_voxel: int = 10
+    normal_tol_deg: float = 15.0
+    theta_max_deg: float = 60.0
+    min_cups: int = 2
+    affordance_threshold: float = 0.5
+    normals: NormalMethod = "image"
+    normal_smoothing_px: float = 1.5
+    open3d_knn: int = 30
+    key_percentile: float = 90.0
+    drop_symmetric_yaws: bool = True
+    engine: Engine = "sparse"
+    tcp_domain: TcpDomain = "padded"
+    dense_chunk: int = 64
+    contact_tol: float | None = None
+    normal_check: NormalCheckMode = "remove"
+    clustering: ClusterMethod = "image"
+    cluster_depth_gap: float = 0.01
+    cluster_min_pixels: int = 20
+    dbscan_eps: float = 0.01
+    dbscan_min_points: int = 10
+    score_tie_tol: float = 0.05
+    nms: bool = False
+    nms_distance: float = 0.01
+    nms_angle_deg: float | None = None
+    fallback_rotation_weight: float = 0.1
+    max_memory_bytes: int = 2 * 1024**3
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name in _CHOICES:
+                if value not in _CHOICES[f.name]:
+                    raise ConfigError(
+                        f"config {f.name}: found {value!r}, "
+                        f"expected one of {list(_CHOICES[f.name])}"
+                    )
+                continue
+            default = f.default
+            if isinstance(default, bool):
+                ok = isinstance(value, bool)
+                kind = "true or false"
+            elif isinstance(default, int):
+                ok = isinstance(value, int) and not isinstance(value, bool)
+                kind = "an integer"
+            else:
+                ok = (value is None and default is None) or (
+                    isinstance(value, int | float) and not isinstance(value, bool)
+                )
+                kind = "a number" + (" or none" if default is None else "")
+            if not ok:
+                raise ConfigError(f"config {f.name}: found {value!r}, expected {kind}")
+        positive = [
+            "voxel_size",
+            "angle_step_deg",
+            "normal_tol_deg",
+            "dense_chunk",
+            "cluster_depth_gap",
+            "dbscan_eps",
+            "nms_distance",
+            "max_memory_bytes",
+            "open3d_knn",
+        ]
+        for name in positive:
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"config {name}: found {v!r}, expected a positive number")
+        for name in ["contact_tol", "nms_angle_deg"]:
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"config {name}: found {v!r}, expected a positive number or none")
+        ranges = {
+            "theta_max_deg": (0.0, 90.0),
+            "affordance_threshold": (0.0, 1.0),
+            "key_percentile": (0.0, 100.0),
+            "normal_smoothing_px": (0.0, 50.0),
+            "score_tie_tol": (0.0, 1.0),
+            "fallback_rotation_weight": (0.0, 10.0),
+        }
+        for name, (lo, hi) in ranges.items():
+            v = getattr(self, name)
+            if not (lo <= v <= hi):
+                raise ConfigError(f"config {name}: found {v!r}, expected a value in [{lo}, {hi}]")
+        for name in ["min_points_per_voxel", "cluster_min_pixels", "dbscan_min_points"]:
+            if getattr(self, name) < 0:
+                raise ConfigError(f"config {name}: found {getattr(self, name)}, expected >= 0")
+        if self.min_cups < 1:
+            raise ConfigError(f"config min_cups: found {self.min_cups}, expected >= 1")
+        if 360.0 / self.angle_step_deg > 720:
+            raise ConfigError(
+                f"config angle_step_deg: found {self.angle_step_deg}, expected >= 0.5 degrees"
+            )
+
+    @property
+    def contact_tolerance(self) -> float:
+        """Metres: contact_tol, or voxel_size * sqrt(3) when unset."""
+        return self.contact_tol if self.contact_tol is not None else self.voxel_size * math.sqrt(3)
+
+    @property
+    def nms_angle(self) -> float:
+        """Degrees: nms_angle_deg, or angle_step_deg when unset."""
+        return self.nms_angle_deg if self.nms_angle_deg is not None else self.angle_step_deg
+
+    def with_(self, **changes: Any) -> PlannerConfig:
+        """A copy with some fields changed (validated like a new config)."""
+        return from_mapping({**asdict(self), **changes}, "config")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def load(cls, path: str | Path) -> PlannerConfig:
+        """Read a TOML file; see :func:`load_config`."""
+        return load_config(path)
+
+
+def from_mapping(data: dict[str, Any], source: str) -> PlannerConfig:
+    """Build a config from a mapping, refusing unknown keys with the list of known ones."""
+    known = {f.name for f in fields(PlannerConfig)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ConfigError(
+            f"{source}: unknown key(s) {unknown}, expected keys among {sorted(known)}"
+        )
+    values = dict(data)
+    for name in ("contact_tol", "nms_angle_deg"):
+        # TOML has no null: an explicit "none"/"auto" string means "use the derived default".
+        if isinstance(values.get(name), str) and values[name].lower() in ("none", "auto"):
+            values[name] = None
+    return replace(PlannerConfig(), **values) if values else PlannerConfig()
+
+
+def load_config(path: str | Path) -> PlannerConfig:
+    """Read a TOML file whose keys (top level or under ``[planner]``) are config fields."""
+    data = read_toml(path, "planner config")
+    if "planner" in data and isinstance(data["planner"], dict):
+        data = data["planner"]
+    return from_mapping(data, f"planner config {str(path)!r}")

@@ -1,0 +1,239 @@
+"""Stage 5-6: convolution of the voxel grid with the gripper kernels, and decoding.
+
+Both engines return the same :class:`Candidates`: every (orientation, TCP cell) where at least
+``min_cups`` cups land on occupied cells, with a bitmask of those cups.
+
+* ``dense`` is the paper's method: torch ``conv3d`` of the grid with decimal-coded kernels
+  (cup j of a group worth 10^-(j+1)), decoded digit by digit (Algorithm 4).
+* ``sparse`` uses that every kernel has only n non-zero taps: for an occupied cell o and cup i
+  the TCP cell o - offset_i gets bit i. It anchors each candidate at its lowest active cup and
+  looks the other cups up in a padded occupancy array, so each candidate is produced once
+  and nothing is sorted or scanned densely.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.errors import ResourceLimitError
+from planner.kernels import decimal_kernels
+from planner.voxel_grid import VoxelGrid
+
+DECIMAL_GROUP = 6
+"""Cups per decimal-coded conv3d channel: float32 keeps six decimal digits exact."""
+
+
+@dataclass(frozen=True)
+class Candidates:
+    """Multiple-cup candidates, sorted by orientation then TCP cell.
+
+    Attributes:
+        orientation: (C,) int64 index into the sampled orientations.
+        cell: (C, 3) int64 TCP cell index in the unpadded grid (may lie up to h outside it).
+        mask: (C,) int64 bitmask of the cups that land on occupied cells (bit i = cup i).
+    """
+
+    orientation: np.ndarray
+    cell: np.ndarray
+    mask: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return int(self.orientation.shape[0])
+
+    @staticmethod
+    def empty() -> Candidates:
+        return Candidates(np.zeros(0, np.int64), np.zeros((0, 3), np.int64), np.zeros(0, np.int64))
+
+    def take(self, keep: np.ndarray) -> Candidates:
+        return Candidates(self.orientation[keep], self.cell[keep], self.mask[keep])
+
+
+def _sorted(orientation: np.ndarray, cell: np.ndarray, mask: np.ndarray) -> Candidates:
+    order = np.lexsort((cell[:, 2], cell[:, 1], cell[:, 0], orientation))
+    return Candidates(orientation[order], cell[order], mask[order])
+
+
+def _in_same_domain(cell: np.ndarray, shape: tuple[int, int, int]) -> np.ndarray:
+    return np.all((cell >= 0) & (cell < np.array(shape)), axis=1)
+
+
+def estimate_sparse_bytes(grid: VoxelGrid, n_orient: int, n_cups: int, h: int) -> int:
+    """Memory the sparse engine needs: padded occupancy plus per-anchor work arrays."""
+    padded = int(np.prod(np.array(grid.shape) + 4 * h))
+    pairs = grid.n_occupied * min(n_orient, 4096)
+    return padded + pairs * 8 * 6 + n_cups * n_cups * n_orient * 8
+
+
+def estimate_dense_bytes(grid: VoxelGrid, n_orient: int, h: int, chunk: int) -> int:
+    """Memory the dense engine needs for one chunk of orientations (input, output, decode)."""
+    out_cells = int(np.prod(np.array(grid.shape) + 2 * h))
+    in_cells = int(np.prod(np.array(grid.shape) + 4 * h))
+    kernel = (2 * h + 1) ** 3
+    return in_cells * 4 + min(chunk, max(n_orient, 1)) * (out_cells * 28 + kernel * 4)
+
+
+def sparse_candidates(
+    grid: VoxelGrid,
+    offsets: np.ndarray,
+    h: int,
+    min_cups: int,
+    same_domain: bool = False,
+    max_bytes: int = 2**31,
+) -> Candidates:
+    """Bitmask engine. ``offsets``: (K, n, 3) int64 cup cells relative to the TCP cell."""
+    n_orient, n_cups, _ = offsets.shape
+    need = estimate_sparse_bytes(grid, n_orient, n_cups, h)
+    if need > max_bytes:
+        raise ResourceLimitError(
+            f"sparse engine: needs about {need / 2**20:.0f} MiB for grid {list(grid.shape)} "
+            f"with {grid.n_occupied} occupied cells and {n_orient} orientations, expected at "
+            f"most max_memory_bytes = {max_bytes / 2**20:.0f} MiB; choose a larger voxel_size"
+        )
+    if grid.n_occupied == 0 or n_orient == 0 or n_cups < min_cups:
+        return Candidates.empty()
+    pshape = np.array(grid.shape) + 4 * h
+    occ = np.zeros(int(np.prod(pshape)), dtype=bool)
+    strides = np.array([pshape[1] * pshape[2], pshape[2], 1], dtype=np.int64)
+    lin_o = (grid.occupied + 2 * h) @ strides
+    occ[lin_o] = True
+    off_lin = offsets @ strides  # (K, n)
+    m = grid.n_occupied
+    chunk = max(1, min(n_orient, (1 << 22) // max(m, 1)))
+    out_k, out_cell, out_mask = [], [], []
+    # A candidate's lowest active cup is its anchor; a cup beyond n - min_cups cannot be one.
+    for k0 in range(0, n_orient, chunk):
+        ks = slice(k0, min(n_orient, k0 + chunk))
+        for i in range(n_cups - min_cups + 1):
+            found = _anchored(occ, lin_o, off_lin[ks], i, min_cups)
+            if found is None:
+                continue
+            mi, kl, bits = found
+            out_k.append(kl + k0)
+            out_cell.append(grid.occupied[mi] - offsets[kl + k0, i])
+            out_mask.append(bits)
+    if not out_k:
+        return Candidates.empty()
+    orientation = np.concatenate(out_k)
+    cell = np.concatenate(out_cell)
+    mask = np.concatenate(out_mask)
+    if same_domain:
+        keep = _in_same_domain(cell, grid.shape)
+        orientation, cell, mask = orientation[keep], cell[keep], mask[keep]
+    return _sorted(orientation, cell, mask)
+
+
+def _anchored(
+    occ: np.ndarray, lin_o: np.ndarray, off_lin: np.ndarray, i: int, min_cups: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Candidates whose lowest active cup is ``i``: cup i on occupied cell o, TCP at o - off_i.
+
+    ``occ``: flat padded occupancy; ``lin_o``: (M,) padded linear index of the occupied cells;
+    ``off_lin``: (K, n) linear cup offsets. Returns (occupied row, orientation, bitmask) arrays.
+    """
+    n_cups = off_lin.shape[1]
+    base2d = lin_o[:, None] - off_lin[None, :, i]  # (M, K) padded linear index of the TCP
+    # The first other cup is looked up over the whole (M, K) table; later ones only over the
+    # survivors, which are few because occupied cells are sparse.
+    j0 = 0 if i > 0 else 1
+    hit2d = occ[base2d + off_lin[None, :, j0]]
+    if j0 < i:
+        keep2d = ~hit2d
+    elif n_cups - 1 >= min_cups:  # cups after j0 could still make up for a miss
+        keep2d = np.ones_like(hit2d)
+    else:
+        keep2d = hit2d
+    mi, ki = np.nonzero(keep2d)
+    if mi.size == 0:
+        return None
+    base = base2d[mi, ki]
+    bits = np.full(mi.size, 1 << i, dtype=np.int64)
+    count = np.ones(mi.size, dtype=np.int64)
+    if j0 > i:
+        hit = hit2d[mi, ki]
+        bits |= hit.astype(np.int64) << j0
+        count += hit
+    for j in range(j0 + 1, n_cups):
+        if j == i:
+            continue
+        hit = occ[base + off_lin[ki, j]]
+        if j < i:
+            keep = ~hit
+        else:
+            bits |= hit.astype(np.int64) << j
+            count += hit
+            keep = count + (n_cups - 1 - j) >= min_cups
+        if not keep.all():
+            mi, ki, base, bits, count = mi[keep], ki[keep], base[keep], bits[keep], count[keep]
+        if mi.size == 0:
+            return None
+    sel = count >= min_cups
+    return mi[sel], ki[sel], bits[sel]
+
+
+def decode_decimal(values: np.ndarray, n_digits: int) -> np.ndarray:
+    """Algorithm 4 on conv results of a group of ``n_digits`` decimal-coded cups.
+
+    ``values`` (...,) float -> (..., n_digits) int64 activations. The paper takes
+    floor(round(v * 10^i, 6)) mod 10 for digit i; this reads the same digits from the exact
+    integer rint(v * 10^n), which float32 rounding cannot push across a digit boundary.
+    """
+    code = np.rint(np.asarray(values, dtype=np.float64) * 10.0**n_digits).astype(np.int64)
+    powers = 10 ** np.arange(n_digits - 1, -1, -1, dtype=np.int64)
+    return (code[..., None] // powers) % 10
+
+
+def dense_candidates(
+    grid: VoxelGrid,
+    offsets: np.ndarray,
+    h: int,
+    min_cups: int,
+    same_domain: bool = False,
+    chunk: int = 64,
+    max_bytes: int = 2**31,
+) -> Candidates:
+    """The paper's engine: torch conv3d with decimal cup-ID kernels, orientations in chunks."""
+    import torch
+
+    n_orient, n_cups, _ = offsets.shape
+    chunk = max(1, min(chunk, n_orient))
+    need = estimate_dense_bytes(grid, n_orient, h, chunk)
+    if need > max_bytes:
+        raise ResourceLimitError(
+            f"dense engine: needs about {need / 2**20:.0f} MiB for grid {list(grid.shape)} "
+            f"padded by {2 * h} cells and {chunk} orientations per chunk, expected at most "
+            f"max_memory_bytes = {max_bytes / 2**20:.0f} MiB; use the sparse engine or a "
+            "larger voxel_size"
+        )
+    if grid.n_occupied == 0 or n_orient == 0 or n_cups < min_cups:
+        return Candidates.empty()
+    vol = np.pad(grid.dense(), 2 * h)
+    x = torch.from_numpy(vol)[None, None]
+    out_shape = tuple(int(s) + 2 * h for s in grid.shape)
+    groups = [slice(g, min(g + DECIMAL_GROUP, n_cups)) for g in range(0, n_cups, DECIMAL_GROUP)]
+    out_k, out_cell, out_mask = [], [], []
+    with torch.no_grad():
+        for k0 in range(0, n_orient, chunk):
+            ks = slice(k0, min(n_orient, k0 + chunk))
+            mask = np.zeros((ks.stop - ks.start, *out_shape), dtype=np.int64)
+            for g in groups:
+                weight = torch.from_numpy(decimal_kernels(offsets[ks], h, g))
+                res = torch.nn.functional.conv3d(x, weight)[0].numpy()
+                nz = np.nonzero(res > 0)
+                digits = decode_decimal(res[nz], g.stop - g.start)
+                bits = digits << np.arange(g.start, g.stop, dtype=np.int64)
+                mask[nz] |= np.bitwise_or.reduce(bits, axis=1)
+            hits = np.nonzero(np.bitwise_count(mask) >= min_cups)
+            out_k.append(hits[0] + k0)
+            # Output index j of a valid conv over the 2h-padded grid is TCP cell j - h.
+            out_cell.append(np.stack(hits[1:], axis=1) - h)
+            out_mask.append(mask[hits])
+    orientation = np.concatenate(out_k).astype(np.int64)
+    cell = np.concatenate(out_cell).astype(np.int64)
+    masks = np.concatenate(out_mask).astype(np.int64)
+    if same_domain:
+        keep = _in_same_domain(cell, grid.shape)
+        orientation, cell, masks = orientation[keep], cell[keep], masks[keep]
+    return _sorted(orientation, cell, masks)

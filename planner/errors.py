@@ -1,0 +1,38 @@
+"""One exception hierarchy for everything multicup refuses.
+
+Every message names the field that was wrong, what was found and what was expected, so that an
+operator or an engineer can fix the input without reading a stack trace.
+"""
+
+from __future__ import annotations
+
+
+class MulticupError(Exception):
+    """Base of every error multicup raises on purpose."""
+
+
+class SceneError(MulticupError, ValueError):
+    """A depth image, intrinsics, affordance map or colour image is malformed."""
+
+
+class GripperError(MulticupError, ValueError):
+    """A gripper description is malformed or cannot be encoded at the chosen voxel size."""
+
+
+class ConfigError(MulticupError, ValueError):
+    """A planner or cell configuration value is missing, of the wrong type or out of range."""
+
+
+class InputFileError(MulticupError, OSError):
+    """A file or folder is missing, unreadable or not in the expected layout."""
+
+
+class ResourceLimitError(MulticupError, MemoryError):
+    """A computation would need more memory than the configured budget allows."""
+
+
+def field_error(
+    cls: type[MulticupError], field: str, found: object, expected: str
+) -> MulticupError:
+    """Build an error whose message follows the project's 'field: found X, expected Y' form."""
+    return cls(f"{field}: found {found}, expected {expected}")

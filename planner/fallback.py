@@ -1,0 +1,90 @@
+"""Stage 9: the single-cup fallback when no multiple-cup grasp survives.
+
+The goal is the affordable point with the highest affordance; the approach is -n there. For
+every cup i and yaw sample the TCP pose that puts cup i on the goal is a candidate; the one
+with the shortest trajectory from the robot's current TCP pose wins.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.orientations import direction_angles, rotation
+from planner.result import rotation_angle
+
+TrajectoryCost = Callable[[np.ndarray, np.ndarray], np.ndarray]
+"""(K, 3) TCP positions and (K, 3, 3) rotations, camera frame -> (K,) cost, lower is better."""
+
+
+def pose_distance_cost(
+    tcp_position: np.ndarray, tcp_rotation: np.ndarray, metres_per_radian: float
+) -> TrajectoryCost:
+    """Translation distance plus ``metres_per_radian`` per radian of rotation from a pose."""
+
+    def cost(positions: np.ndarray, rotations: np.ndarray) -> np.ndarray:
+        trans = np.linalg.norm(positions - tcp_position, axis=1)
+        return trans + metres_per_radian * rotation_angle(tcp_rotation[None], rotations)
+
+    return cost
+
+
+@dataclass(frozen=True)
+class SingleCupCandidates:
+    """Single-cup poses, cheapest first.
+
+    Attributes:
+        goal: index of the goal point among the affordable points.
+        positions: (K, 3) metres. rotations: (K, 3, 3). cup: (K,) the active cup.
+        cost: (K,) trajectory cost. gamma: (K,) yaw, radians.
+        phi, theta: approach angles at the goal, radians.
+    """
+
+    goal: int
+    positions: np.ndarray
+    rotations: np.ndarray
+    cup: np.ndarray
+    cost: np.ndarray
+    gamma: np.ndarray
+    phi: float
+    theta: float
+
+
+def single_cup(
+    points: np.ndarray,
+    normals: np.ndarray,
+    affordance: np.ndarray,
+    cup_positions: np.ndarray,
+    angle_step_deg: float,
+    cost: TrajectoryCost,
+) -> SingleCupCandidates | None:
+    """``points``/``normals``: (N, 3); ``affordance``: (N,). None when no point has a normal."""
+    known = np.linalg.norm(normals, axis=1) > 0.5
+    if not known.any():
+        return None
+    # Highest affordance first; among equals the earliest pixel, so the choice is repeatable.
+    score = np.where(known, affordance, -1.0)
+    goal = int(np.argmax(score))
+    phi, theta = direction_angles(-normals[goal][None])
+    n_yaw = max(1, round(360.0 / angle_step_deg))
+    gamma = 2 * math.pi * np.arange(n_yaw) / n_yaw
+    n = cup_positions.shape[0]
+    rots = rotation(np.full(n_yaw, phi[0]), np.full(n_yaw, theta[0]), gamma)
+    rot_all = np.repeat(rots, n, axis=0)
+    cup = np.tile(np.arange(n), n_yaw)
+    pos = points[goal] - np.einsum("kab,kb->ka", rot_all, cup_positions[cup])
+    c = np.asarray(cost(pos, rot_all), dtype=np.float64)
+    order = np.argsort(c, kind="stable")
+    return SingleCupCandidates(
+        goal=goal,
+        positions=pos[order],
+        rotations=rot_all[order],
+        cup=cup[order],
+        cost=c[order],
+        gamma=np.repeat(gamma, n)[order],
+        phi=float(phi[0]),
+        theta=float(theta[0]),
+    )

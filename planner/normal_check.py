@@ -1,0 +1,97 @@
+"""Stage 7: every active cup must touch an affordable point whose normal faces the approach."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from planner.engines import Candidates
+
+
+@dataclass(frozen=True)
+class CheckedCandidates:
+    """Candidates that passed the normal check.
+
+    Attributes:
+        candidates: the survivors (masks reduced in ``relax`` mode).
+        contact: (C, n) int64 index of each cup's nearest affordable point, -1 when inactive.
+        dropped_no_contact: candidates dropped because an active cup had no affordable point
+            within contact_tol.
+        dropped_normal: candidates dropped because an active cup's normal was off by more than
+            normal_tol.
+        relaxed: candidates kept with some cups switched off (``relax`` mode).
+    """
+
+    candidates: Candidates
+    contact: np.ndarray
+    dropped_no_contact: int
+    dropped_normal: int
+    relaxed: int
+
+
+def cup_centers(
+    rotations: np.ndarray, positions: np.ndarray, cup_positions: np.ndarray
+) -> np.ndarray:
+    """C_i = R C0_i + t: (C, 3, 3), (C, 3), (n, 3) -> (C, n, 3) metres."""
+    return np.einsum("cab,nb->cna", rotations, cup_positions) + positions[:, None, :]
+
+
+def check_normals(
+    cands: Candidates,
+    centers: np.ndarray,
+    approach: np.ndarray,
+    tree: cKDTree,
+    normals: np.ndarray,
+    contact_tol: float,
+    normal_tol_deg: float,
+    min_cups: int,
+    relax: bool,
+) -> CheckedCandidates:
+    """``centers``: (C, n, 3) cup centres; ``approach``: (C, 3) unit approach axes;
+    ``normals``: (N, 3) normals of the tree's points (towards the camera)."""
+    n_cups = centers.shape[1]
+    active = ((cands.mask[:, None] >> np.arange(n_cups)) & 1).astype(bool)
+    contact = np.full(active.shape, -1, dtype=np.int64)
+    ok_cups = np.zeros(active.shape, dtype=bool)
+    alive = np.ones(cands.count, dtype=bool)
+    no_contact = np.zeros(cands.count, dtype=bool)
+    cos_tol = math.cos(math.radians(normal_tol_deg)) - 1e-12
+    # Cup by cup, querying only candidates still alive: in "remove" mode most candidates die
+    # at their first cup, which halves the nearest-neighbour queries for two cups.
+    for i in range(n_cups):
+        rows = np.flatnonzero(alive & active[:, i])
+        if rows.size == 0:
+            continue
+        dist, nearest = tree.query(
+            centers[rows, i],
+            distance_upper_bound=contact_tol,
+            workers=-1 if rows.size > 20000 else 1,
+        )
+        touching = np.isfinite(dist)
+        nearest = np.where(touching, nearest, 0)
+        # The surface faces the gripper when -n is within normal_tol of the approach axis.
+        cos = -np.einsum("ij,ij->i", normals[nearest], approach[rows])
+        good = touching & (cos >= cos_tol)
+        contact[rows, i] = np.where(touching, nearest, -1)
+        ok_cups[rows, i] = good
+        if relax:
+            still = ok_cups[:, : i + 1].sum(axis=1) + active[:, i + 1 :].sum(axis=1)
+            dead = rows[still[rows] < min_cups]
+        else:
+            dead = rows[~good]
+        no_contact[rows[~touching]] = True
+        alive[dead] = False
+    dropped_c = int(np.count_nonzero(~alive & no_contact))
+    dropped_n = int(np.count_nonzero(~alive & ~no_contact))
+    if relax:
+        new_mask = (ok_cups.astype(np.int64) << np.arange(n_cups)).sum(axis=1)
+        keep = alive & (ok_cups.sum(axis=1) >= min_cups)
+        relaxed = int(np.count_nonzero(keep & (new_mask != cands.mask)))
+        kept = Candidates(cands.orientation[keep], cands.cell[keep], new_mask[keep])
+        return CheckedCandidates(
+            kept, np.where(ok_cups, contact, -1)[keep], dropped_c, dropped_n, relaxed
+        )
+    return CheckedCandidates(cands.take(alive), contact[alive], dropped_c, dropped_n, 0)

@@ -1,0 +1,162 @@
+"""Stage 1: affordable points and their surface normals (camera frame)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from planner.config import PlannerConfig
+from planner.scene import Scene
+
+
+def point_map(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Back-project every pixel: (H, W) metres -> (H, W, 3) float64 metres, camera frame."""
+    h, w = depth.shape
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    return backproject(v, u, depth.astype(np.float64), K)
+
+
+def project(points: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Pinhole projection: (..., 3) metres -> (..., 2) float pixels (u = col, v = row)."""
+    z = np.where(points[..., 2] > 1e-9, points[..., 2], np.nan)
+    u = (K[0, 0] * points[..., 0] + K[0, 1] * points[..., 1]) / z + K[0, 2]
+    v = K[1, 1] * points[..., 1] / z + K[1, 2]
+    return np.stack([u, v], axis=-1)
+
+
+def backproject(rows: np.ndarray, cols: np.ndarray, z: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Pixels (row, col) at depth z (metres) -> (..., 3) float64 points, camera frame."""
+    y = (rows - K[1, 2]) * z / K[1, 1]
+    x = (cols - K[0, 2] - K[0, 1] * (rows - K[1, 2]) / K[1, 1]) * z / K[0, 0]
+    return np.stack([x, y, z], axis=-1)
+
+
+def image_normals(
+    depth: np.ndarray, K: np.ndarray, sigma_px: float = 1.5, mask: np.ndarray | None = None
+) -> np.ndarray:
+    """Normals from smoothed central differences of the depth image.
+
+    Returns (H, W, 3) float64 unit normals pointing towards the camera, computed where
+    ``mask`` (default: every pixel with a reading) is true; zero where a pixel or one of its
+    four neighbours has no reading. Smoothing uses normalised convolution so that missing
+    pixels do not drag the depth towards zero.
+    """
+    sel = depth > 0 if mask is None else mask
+    rows, cols = np.nonzero(sel)
+    out = np.zeros((*depth.shape, 3))
+    out[rows, cols] = normals_at(depth, K, rows, cols, sigma_px)
+    return out
+
+
+def normals_at(
+    depth: np.ndarray, K: np.ndarray, rows: np.ndarray, cols: np.ndarray, sigma_px: float
+) -> np.ndarray:
+    """Image-space normals at the given pixels only: (N,) rows, cols -> (N, 3) float64.
+
+    Only the bounding box of the pixels (plus the smoothing support) is filtered, which keeps
+    this proportional to the affordable region rather than the whole image.
+    """
+    if rows.size == 0:
+        return np.zeros((0, 3))
+    h, w = depth.shape
+    margin = int(np.ceil(2.5 * sigma_px)) + 2
+    r0, r1 = max(int(rows.min()) - margin, 0), min(int(rows.max()) + margin + 1, h)
+    c0, c1 = max(int(cols.min()) - margin, 0), min(int(cols.max()) + margin + 1, w)
+    crop = depth[r0:r1, c0:c1].astype(np.float64)
+    valid = crop > 0
+    if sigma_px > 0:
+        num = ndimage.gaussian_filter(np.where(valid, crop, 0.0), sigma_px, truncate=2.5)
+        den = ndimage.gaussian_filter(valid.astype(np.float64), sigma_px, truncate=2.5)
+        crop = np.where(valid, num / np.maximum(den, 1e-12), 0.0)
+    rr, cc = rows - r0, cols - c0
+    ch, cw = crop.shape
+    left, right = np.maximum(cc - 1, 0), np.minimum(cc + 1, cw - 1)
+    up, down = np.maximum(rr - 1, 0), np.minimum(rr + 1, ch - 1)
+    ok = (
+        valid[rr, cc]
+        & valid[rr, left]
+        & valid[rr, right]
+        & valid[up, cc]
+        & valid[down, cc]
+        & (cc > 0)
+        & (cc < cw - 1)
+        & (rr > 0)
+        & (rr < ch - 1)
+    )
+    rows_f, cols_f = rows.astype(np.float64), cols.astype(np.float64)
+    du = backproject(rows_f, cols_f + 1, crop[rr, right], K) - backproject(
+        rows_f, cols_f - 1, crop[rr, left], K
+    )
+    dv = backproject(rows_f + 1, cols_f, crop[down, cc], K) - backproject(
+        rows_f - 1, cols_f, crop[up, cc], K
+    )
+    n = np.stack(
+        [
+            du[:, 1] * dv[:, 2] - du[:, 2] * dv[:, 1],
+            du[:, 2] * dv[:, 0] - du[:, 0] * dv[:, 2],
+            du[:, 0] * dv[:, 1] - du[:, 1] * dv[:, 0],
+        ],
+        axis=1,
+    )
+    norm = np.sqrt(np.einsum("ij,ij->i", n, n))
+    ok &= norm > 0
+    n = np.where(ok[:, None], n / np.where(ok, norm, 1.0)[:, None], 0.0)
+    # Orient towards the camera: the normal and the viewing ray point in opposite directions.
+    p = backproject(rows_f, cols_f, crop[rr, cc], K)
+    n *= np.where(np.einsum("ij,ij->i", n, p) > 0, -1.0, 1.0)[:, None]
+    return n
+
+
+def open3d_normals(points: np.ndarray, knn: int = 30) -> np.ndarray:
+    """Open3D KNN normals of (N, 3) metres, oriented towards the camera at the origin."""
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=max(3, knn)))
+    pcd.orient_normals_towards_camera_location(np.zeros(3))
+    return np.asarray(pcd.normals, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class AffordablePoints:
+    """Points of the affordable pixels.
+
+    Attributes:
+        points: (N, 3) float64, metres, camera frame.
+        normals: (N, 3) float64 unit normals towards the camera (zero rows: unknown normal).
+        pixels: (N, 2) int64 (row, col) of each point.
+        affordance: (N,) float32 affordance of each point.
+        mask: (H, W) bool, the affordable pixels.
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    pixels: np.ndarray
+    affordance: np.ndarray
+    mask: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return int(self.points.shape[0])
+
+
+def affordable_points(scene: Scene, config: PlannerConfig) -> AffordablePoints:
+    """Stage 1: pixels with a reading and affordance above the threshold, back-projected."""
+    valid = scene.depth > 0
+    mask = valid & (scene.affordance > config.affordance_threshold)
+    rows, cols = np.nonzero(mask)
+    z = scene.depth[rows, cols].astype(np.float64)
+    pts = backproject(rows.astype(np.float64), cols.astype(np.float64), z, scene.K)
+    if config.normals == "open3d":
+        normals = open3d_normals(pts, config.open3d_knn) if len(pts) >= 3 else np.zeros_like(pts)
+    else:
+        normals = normals_at(scene.depth, scene.K, rows, cols, config.normal_smoothing_px)
+    return AffordablePoints(
+        points=pts,
+        normals=normals,
+        pixels=np.stack([rows, cols], axis=1).astype(np.int64),
+        affordance=scene.affordance[rows, cols],
+        mask=mask,
+    )

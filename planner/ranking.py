@@ -1,0 +1,124 @@
+"""Stage 8b: scores J = J_d + J_v + J_o, the two-level sort and optional NMS (paper 5.8,
+Algorithm 5)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from planner.clustering import Clusters
+from planner.points import project
+from planner.result import rotation_angle
+
+
+def _lookup(img: np.ndarray, points: np.ndarray, K: np.ndarray, fill: float) -> np.ndarray:
+    """Value of ``img`` at the pixel each (..., 3) point projects to; ``fill`` outside."""
+    uv = project(points, K)
+    u = np.rint(np.nan_to_num(uv[..., 0], nan=-1.0)).astype(np.int64)
+    v = np.rint(np.nan_to_num(uv[..., 1], nan=-1.0)).astype(np.int64)
+    h, w = img.shape
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    out = np.full(u.shape, fill, dtype=np.float64)
+    out[inside] = img[v[inside], u[inside]]
+    return out
+
+
+def evaluate(
+    centers: np.ndarray, active: np.ndarray, clusters: Clusters, K: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Number of objects and (J_d, J_v, J_o) of each candidate.
+
+    ``centers``: (C, n, 3) cup centres, camera frame; ``active``: (C, n) bool.
+    Returns n_obj (C,) int64 and scores (C, 3) float64. A cup whose centre projects off every
+    cluster holds no object; a candidate holding none scores 0.
+    """
+    c, n = active.shape
+    lab = _lookup(clusters.labels, centers, K, 0.0).astype(np.int64) * active
+    same = (lab[:, :, None] == lab[:, None, :]) & (lab[:, :, None] > 0)
+    earlier = np.tril(np.ones((n, n), dtype=bool), k=-1)  # earlier[i, j]: j < i
+    rep = (lab > 0) & ~np.any(same & earlier[None], axis=2)
+    n_obj = rep.sum(axis=1)
+    members = same.sum(axis=2)
+    d = np.ones((c, n))
+    jo_sum = np.zeros(c)
+    jo_cnt = np.zeros(c)
+    for i in range(n):
+        rows = np.flatnonzero(rep[:, i])
+        if rows.size == 0:
+            continue
+        w = same[rows, i, :].astype(np.float64)
+        m = np.einsum("cj,cjd->cd", w, centers[rows]) / w.sum(axis=1, keepdims=True)
+        at = _lookup(clusters.labels, m, K, 0.0).astype(np.int64)
+        dm = _lookup(clusters.distance, m, K, 1.0)
+        d[rows, i] = np.where(at == lab[rows, i], dm, 1.0)
+        multi = rows[members[rows, i] >= 2]
+        if multi.size:
+            wm = same[multi, i, :].astype(np.float64)
+            q = (
+                centers[multi]
+                - (np.einsum("cj,cjd->cd", wm, centers[multi]) / wm.sum(1, keepdims=True))[:, None]
+            )
+            cov = np.einsum("cj,cja,cjb->cab", wm, q, q)
+            _, vecs = np.linalg.eigh(cov)
+            p = vecs[:, :, 2]
+            o = clusters.axis[lab[multi, i]]
+            jo_sum[multi] += np.abs(np.einsum("ca,ca->c", o, p))
+            jo_cnt[multi] += 1
+    held = n_obj > 0
+    cnt = np.maximum(n_obj, 1)
+    dsum = np.where(rep, d, 0.0).sum(axis=1)
+    mean = dsum / cnt
+    var = np.where(rep, (d - mean[:, None]) ** 2, 0.0).sum(axis=1) / cnt
+    scores = np.zeros((c, 3))
+    scores[:, 0] = np.where(held, 1.0 - mean, 0.0)
+    scores[:, 1] = np.where(held, 1.0 - var, 0.0)
+    scores[:, 2] = np.where(jo_cnt > 0, jo_sum / np.maximum(jo_cnt, 1), 0.0)
+    return n_obj.astype(np.int64), scores
+
+
+def sort_order(
+    n_obj: np.ndarray, score: np.ndarray, approach_error_deg: np.ndarray, tie_tol: float
+) -> np.ndarray:
+    """Indices best first: more objects first (global level), then higher J (local level).
+
+    Within an n_obj group, J is banded in steps of ``tie_tol`` down from the group's best, so
+    that scores within ``tie_tol`` of each other tie; a tie goes to the smaller approach error
+    (the grasp that approaches square to the surface), then to the higher J.
+    """
+    if score.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    best = np.full(int(n_obj.max()) + 1, -np.inf)
+    np.maximum.at(best, n_obj, score)
+    band = np.floor((best[n_obj] - score) / tie_tol + 1e-9) if tie_tol > 0 else -score
+    return np.lexsort((-score, approach_error_deg, band, -n_obj))
+
+
+def suppress(
+    order: np.ndarray,
+    positions: np.ndarray,
+    rotations: np.ndarray,
+    distance: float,
+    angle_deg: float,
+) -> np.ndarray:
+    """Greedy non-maximum suppression over ``order``: a grasp within ``distance`` metres and
+    ``angle_deg`` of a better kept one is folded into it. Returns the kept indices in order."""
+    if order.size == 0:
+        return order
+    tree = cKDTree(positions)
+    rank = np.empty(order.size, dtype=np.int64)
+    rank[order] = np.arange(order.size)
+    suppressed = np.zeros(positions.shape[0], dtype=bool)
+    kept = []
+    limit = math.radians(angle_deg)
+    for idx in order:
+        if suppressed[idx]:
+            continue
+        kept.append(idx)
+        near = np.asarray(tree.query_ball_point(positions[idx], distance), dtype=np.int64)
+        near = near[rank[near] > rank[idx]]
+        if near.size:
+            close = rotation_angle(rotations[idx][None], rotations[near]) <= limit + 1e-9
+            suppressed[near[close]] = True
+    return np.asarray(kept, dtype=np.int64)

@@ -1,0 +1,241 @@
+"""A captured scene: depth, intrinsics, affordance, optional colour and camera pose."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planner.errors import InputFileError, SceneError
+
+MAX_PIXELS = 4096 * 4096
+
+
+def validate_depth(depth: np.ndarray) -> np.ndarray:
+    """Return depth as (H, W) float32 metres or raise :class:`SceneError`."""
+    d = np.asarray(depth)
+    if d.ndim != 2 or d.shape[0] == 0 or d.shape[1] == 0:
+        raise SceneError(f"depth: found shape {d.shape}, expected (H, W) with H, W >= 1")
+    if d.size > MAX_PIXELS:
+        raise SceneError(f"depth: found {d.size} pixels, expected at most {MAX_PIXELS}")
+    if not np.issubdtype(d.dtype, np.number) or np.issubdtype(d.dtype, np.complexfloating):
+        raise SceneError(f"depth: found dtype {d.dtype}, expected real numbers in metres")
+    d = d.astype(np.float32, copy=False)
+    bad = ~np.isfinite(d)
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        raise SceneError(
+            f"depth: found {int(bad.sum())} NaN/inf pixel(s) (first at row {r}, col {c}), "
+            "expected finite metres with 0 for 'no reading'"
+        )
+    if (d < 0).any():
+        raise SceneError(
+            f"depth: found {int((d < 0).sum())} negative pixel(s) (min {float(d.min()):.4g}), "
+            "expected metres >= 0 with 0 for 'no reading'"
+        )
+    if d.max() > 100:
+        raise SceneError(
+            f"depth: found values up to {float(d.max()):.4g}, expected metres (is it in "
+            "millimetres or deci-millimetres? divide by 1000 or 10000)"
+        )
+    return d
+
+
+def validate_intrinsics(K: np.ndarray) -> np.ndarray:
+    """Return K as (3, 3) float64 or raise :class:`SceneError`."""
+    k = np.asarray(K, dtype=np.float64)
+    if k.shape != (3, 3):
+        raise SceneError(f"intrinsics K: found shape {k.shape}, expected (3, 3)")
+    if not np.all(np.isfinite(k)):
+        raise SceneError("intrinsics K: found non-finite entries, expected finite numbers")
+    if abs(np.linalg.det(k)) < 1e-9 or k[0, 0] <= 0 or k[1, 1] <= 0:
+        raise SceneError(
+            f"intrinsics K: found singular or non-positive focal lengths "
+            f"(fx={k[0, 0]:.4g}, fy={k[1, 1]:.4g}, det={np.linalg.det(k):.3g}), "
+            "expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0"
+        )
+    if not np.allclose(k[2], [0, 0, 1]) or abs(k[1, 0]) > 1e-9:
+        raise SceneError(
+            f"intrinsics K: found last row {k[2].tolist()}, expected a pinhole matrix "
+            "[[fx, s, cx], [0, fy, cy], [0, 0, 1]]"
+        )
+    return k
+
+
+def validate_affordance(affordance: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Return the affordance as (H, W) float32 in [0, 1] or raise :class:`SceneError`."""
+    a = np.asarray(affordance)
+    if a.shape != shape:
+        raise SceneError(f"affordance: found shape {a.shape}, expected {shape} (the depth's)")
+    a = a.astype(np.float32, copy=False)
+    if not np.all(np.isfinite(a)):
+        raise SceneError("affordance: found NaN/inf values, expected numbers in [0, 1]")
+    lo, hi = float(a.min()), float(a.max())
+    if lo < 0 or hi > 1:
+        raise SceneError(
+            f"affordance: found values in [{lo:.4g}, {hi:.4g}], expected [0, 1] "
+            "(a probability map; scale it first)"
+        )
+    return a
+
+
+def validate_color(color: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Return colour as (H, W, 3) uint8 or raise :class:`SceneError`."""
+    c = np.asarray(color)
+    if c.shape != (*shape, 3):
+        raise SceneError(f"color: found shape {c.shape}, expected {(*shape, 3)}")
+    if c.dtype == np.uint8:
+        return c
+    if (
+        np.issubdtype(c.dtype, np.floating)
+        and np.all(np.isfinite(c))
+        and c.min() >= 0
+        and c.max() <= 1
+    ):
+        return np.round(c * 255).astype(np.uint8)
+    raise SceneError(f"color: found dtype {c.dtype}, expected uint8 or floats in [0, 1]")
+
+
+def validate_transform(T: np.ndarray, name: str) -> np.ndarray:
+    """Return a (4, 4) rigid transform or raise :class:`SceneError`."""
+    t = np.asarray(T, dtype=np.float64)
+    if t.shape != (4, 4) or not np.all(np.isfinite(t)):
+        raise SceneError(f"{name}: found shape {t.shape}, expected a finite (4, 4) transform")
+    r = t[:3, :3]
+    if (
+        not np.allclose(r @ r.T, np.eye(3), atol=1e-5)
+        or np.linalg.det(r) < 0.999
+        or not np.allclose(t[3], [0, 0, 0, 1])
+    ):
+        raise SceneError(f"{name}: found a non-rigid matrix, expected rotation + translation")
+    return t
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One RGB-D capture with its affordance map.
+
+    Attributes:
+        depth: (H, W) float32, metres along the optical axis, 0 = no reading.
+        K: (3, 3) float64 pinhole intrinsics (OpenCV convention).
+        affordance: (H, W) float32 in [0, 1], single-cup suction affordance.
+        color: (H, W, 3) uint8 or None.
+        T_world_camera: (4, 4) camera-to-world transform or None (results stay in the camera frame).
+        name: label for traces and the console.
+        truth: optional ground-truth arrays of generated scenes (object-id map, normals, ...).
+    """
+
+    depth: np.ndarray
+    K: np.ndarray
+    affordance: np.ndarray
+    color: np.ndarray | None = None
+    T_world_camera: np.ndarray | None = None
+    name: str = "scene"
+    truth: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (int(self.depth.shape[0]), int(self.depth.shape[1]))
+
+    @classmethod
+    def from_arrays(
+        cls,
+        depth: np.ndarray,
+        K: np.ndarray,
+        affordance: np.ndarray | str | None = None,
+        color: np.ndarray | None = None,
+        T_world_camera: np.ndarray | None = None,
+        name: str = "scene",
+        cup_radius: float = 0.01,
+        truth: dict[str, np.ndarray] | None = None,
+    ) -> Scene:
+        """Validate and wrap arrays.
+
+        ``affordance`` may be an (H, W) map, or ``"analytic"`` (or None) to estimate a seal
+        quality from the depth alone for cups of ``cup_radius`` metres.
+        """
+        d = validate_depth(depth)
+        k = validate_intrinsics(K)
+        if affordance is None or (isinstance(affordance, str) and affordance == "analytic"):
+            from planner.affordance import analytic_affordance
+
+            aff = analytic_affordance(d, k, cup_radius=cup_radius)
+        elif isinstance(affordance, str):
+            raise SceneError(
+                f"affordance: found {affordance!r}, expected an (H, W) array or 'analytic'"
+            )
+        else:
+            aff = validate_affordance(affordance, d.shape)
+        c = validate_color(color, d.shape) if color is not None else None
+        t = (
+            validate_transform(T_world_camera, "T_world_camera")
+            if T_world_camera is not None
+            else None
+        )
+        return cls(
+            depth=d,
+            K=k,
+            affordance=aff,
+            color=c,
+            T_world_camera=t,
+            name=name,
+            truth=dict(truth or {}),
+        )
+
+    def with_affordance(self, affordance: np.ndarray) -> Scene:
+        """The same capture with another affordance map."""
+        return Scene(
+            self.depth,
+            self.K,
+            validate_affordance(affordance, self.shape),
+            self.color,
+            self.T_world_camera,
+            self.name,
+            self.truth,
+        )
+
+    def save(self, path: str | Path) -> None:
+        """Write the project's ``.npz`` layout (keys: depth, K, affordance, [color],
+        [T_world_camera], name, truth_* for ground truth)."""
+        arrays: dict[str, Any] = {
+            "depth": self.depth,
+            "K": self.K,
+            "affordance": self.affordance,
+            "name": np.array(self.name),
+        }
+        if self.color is not None:
+            arrays["color"] = self.color
+        if self.T_world_camera is not None:
+            arrays["T_world_camera"] = self.T_world_camera
+        for key, value in self.truth.items():
+            arrays[f"truth_{key}"] = value
+        np.savez_compressed(Path(path), **arrays)
+
+    @classmethod
+    def load(cls, path: str | Path) -> Scene:
+        """Read the project's ``.npz`` layout written by :meth:`save`."""
+        p = Path(path)
+        if not p.is_file():
+            raise InputFileError(f"scene file {str(p)!r}: not found, expected a .npz file")
+        try:
+            with np.load(p, allow_pickle=False) as data:
+                arrays = {k: data[k] for k in data.files}
+        except (OSError, ValueError) as exc:
+            raise InputFileError(f"scene file {str(p)!r}: not a readable .npz ({exc})") from exc
+        missing = [k for k in ("depth", "K", "affordance") if k not in arrays]
+        if missing:
+            raise InputFileError(
+                f"scene file {str(p)!r}: missing array(s) {missing}, expected depth, K, affordance"
+            )
+        truth = {k[len("truth_") :]: v for k, v in arrays.items() if k.startswith("truth_")}
+        return cls.from_arrays(
+            arrays["depth"],
+            arrays["K"],
+            arrays["affordance"],
+            arrays.get("color"),
+            arrays.get("T_world_camera"),
+            str(arrays.get("name", p.stem)),
+            truth=truth,
+        )
