@@ -1,0 +1,49 @@
+"""Shared fixtures: the real Suction FCN scene and constructed scenes."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from planner import Gripper, Scene
+from planner.io import load_suction_fcn
+from planner.scenes import builtin_scene
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("MULTICUP_SHARED", REPO.parent / "shared"))
+REAL_SCENE_DIR = SHARED / "data" / "suction_fcn_demo"
+
+
+@pytest.fixture(scope="session")
+def real_dir() -> Path:
+    assert REAL_SCENE_DIR.is_dir(), (
+        f"the real Suction FCN scene is expected at {REAL_SCENE_DIR} (set MULTICUP_SHARED)"
+    )
+    return REAL_SCENE_DIR
+
+
+@pytest.fixture(scope="session")
+def real_scene(real_dir: Path) -> Scene:
+    return load_suction_fcn(real_dir)
+
+
+@pytest.fixture(scope="session")
+def two_cup() -> Gripper:
+    return Gripper.load("two_cup")
+
+
+@pytest.fixture(scope="session")
+def four_cup() -> Gripper:
+    return Gripper.load("four_cup")
+
+
+@pytest.fixture(scope="session")
+def array_4x4() -> Gripper:
+    return Gripper.load("array_4x4")
+
+
+@pytest.fixture(scope="session")
+def scenes() -> dict[str, Scene]:
+    return {name: builtin_scene(name) for name in ("two_boxes", "large_box", "tilted_box", "sphere")}

@@ -1,0 +1,116 @@
+"""The dense (paper) and sparse engines give identical candidate sets, and both match a
+brute-force count written independently of either."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from planner import Gripper, PlannerConfig, ResourceLimitError, Scene, plan
+from planner.engines import Candidates, dense_candidates, sparse_candidates
+from planner.kernels import half_size, kernel_offsets
+from planner.orientations import rotation
+from planner.voxel_grid import VoxelGrid
+
+
+def grid_from(occupied: np.ndarray, shape: tuple[int, int, int], voxel: float) -> VoxelGrid:
+    occ = np.unique(occupied, axis=0) if occupied.size else np.zeros((0, 3), np.int64)
+    return VoxelGrid(np.zeros(3), voxel, shape, occ.astype(np.int64), np.ones(len(occ), np.int64),
+                     np.zeros(0, np.int64))
+
+
+def brute_force(grid: VoxelGrid, offsets: np.ndarray, h: int, min_cups: int) -> set[tuple]:
+    """Every TCP cell of the h-padded grid, every orientation: which cups land on occupied cells."""
+    occ = {tuple(c) for c in grid.occupied.tolist()}
+    out = set()
+    sx, sy, sz = grid.shape
+    for k in range(offsets.shape[0]):
+        for x in range(-h, sx + h):
+            for y in range(-h, sy + h):
+                for z in range(-h, sz + h):
+                    mask = 0
+                    for i, (dx, dy, dz) in enumerate(offsets[k].tolist()):
+                        if (x + dx, y + dy, z + dz) in occ:
+                            mask |= 1 << i
+                    if bin(mask).count("1") >= min_cups:
+                        out.add((k, x, y, z, mask))
+    return out
+
+
+def as_set(c: Candidates) -> set[tuple]:
+    return {(int(k), *map(int, cell), int(m)) for k, cell, m in zip(c.orientation, c.cell, c.mask, strict=True)}
+
+
+def same(a: Candidates, b: Candidates) -> bool:
+    return (np.array_equal(a.orientation, b.orientation) and np.array_equal(a.cell, b.cell)
+            and np.array_equal(a.mask, b.mask))
+
+
+GRIPPERS = {"two_cup": 0.005, "four_cup": 0.005, "array_4x4": 0.02}
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    name=st.sampled_from(sorted(GRIPPERS)),
+    shape=st.tuples(st.integers(1, 9), st.integers(1, 9), st.integers(1, 5)),
+    density=st.floats(0.05, 0.6),
+    n_orient=st.integers(1, 6),
+    min_cups=st.integers(2, 4),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_engines_agree_on_random_grids(name, shape, density, n_orient, min_cups, seed) -> None:  # type: ignore[no-untyped-def]
+    gripper = Gripper.load(name)
+    voxel = GRIPPERS[name]
+    rng = np.random.default_rng(seed)
+    occupied = np.argwhere(rng.random(shape) < density)
+    grid = grid_from(occupied, shape, voxel)
+    rots = rotation(rng.uniform(0, 2 * np.pi, n_orient), rng.uniform(0, np.pi / 3, n_orient),
+                    rng.uniform(0, 2 * np.pi, n_orient))
+    h = half_size(gripper, voxel)
+    off = kernel_offsets(rots, gripper.cup_positions, voxel)
+    m = min(min_cups, gripper.n_cups)
+    s = sparse_candidates(grid, off, h, m)
+    d = dense_candidates(grid, off, h, m, chunk=4)
+    assert same(s, d)
+    if gripper.n_cups <= 4 and np.prod(shape) <= 120:
+        assert as_set(s) == brute_force(grid, off, h, m)
+    # The paper's "same"-size output is the subset of TCP cells inside the grid.
+    s_same = sparse_candidates(grid, off, h, m, same_domain=True)
+    inside = np.all((s.cell >= 0) & (s.cell < np.array(shape)), axis=1)
+    assert as_set(s_same) == as_set(s.take(inside))
+    assert same(s_same, dense_candidates(grid, off, h, m, same_domain=True))
+
+
+def test_padded_domain_finds_tcp_outside_the_points(four_cup: Gripper) -> None:
+    """Two cups of a square gripper on two objects in a row put the TCP beside the row, outside
+    the grid of the affordable points: the padded domain finds it, the paper's output does not."""
+    grid = grid_from(np.array([[0, 0, 0], [10, 0, 0]]), (11, 1, 1), 0.005)
+    off = kernel_offsets(np.eye(3)[None], four_cup.cup_positions, 0.005)
+    h = half_size(four_cup, 0.005)
+    padded = sparse_candidates(grid, off, h, 2)
+    assert sorted(padded.cell.tolist()) == [[5, -5, 0], [5, 5, 0]]
+    assert sparse_candidates(grid, off, h, 2, same_domain=True).count == 0
+    assert dense_candidates(grid, off, h, 2, same_domain=True).count == 0
+    assert same(padded, dense_candidates(grid, off, h, 2))
+
+
+@pytest.mark.parametrize(("name", "voxel"), [("two_cup", 0.005), ("four_cup", 0.008)])
+def test_engines_agree_on_the_real_scene(real_scene: Scene, name: str, voxel: float) -> None:
+    g = Gripper.load(name)
+    cfg = PlannerConfig(voxel_size=voxel)
+    s = plan(real_scene, g, cfg)
+    d = plan(real_scene, g, cfg.with_(engine="dense"))
+    cs, cd = s.artifacts.candidates, d.artifacts.candidates
+    assert cs.count > 1000
+    assert same(cs, cd)
+    assert s.best is not None and d.best is not None
+    assert np.allclose(s.best.position, d.best.position)
+
+
+def test_memory_budget_is_enforced_up_front(two_cup: Gripper) -> None:
+    grid = grid_from(np.array([[0, 0, 0], [399, 399, 399]]), (400, 400, 400), 0.005)
+    off = kernel_offsets(np.eye(3)[None], two_cup.cup_positions, 0.005)
+    with pytest.raises(ResourceLimitError, match="MiB"):
+        dense_candidates(grid, off, 5, 2, max_bytes=2**28)
+    with pytest.raises(ResourceLimitError, match="MiB"):
+        sparse_candidates(grid, off, 5, 2, max_bytes=2**24)

@@ -1,0 +1,53 @@
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner import InputFileError, Scene
+from planner.io import SUCTION_FCN_FILES, load_scene, load_suction_fcn, read_png
+
+
+def test_real_scene_layout(real_scene: Scene, real_dir: Path) -> None:
+    assert real_scene.shape == (480, 640)
+    assert real_scene.K[0, 0] == pytest.approx(616.52, abs=0.01)
+    assert real_scene.K[1, 2] == pytest.approx(231.09, abs=0.01)
+    raw = read_png(real_dir / "test-image.depth.png")
+    # Deci-millimetres to metres.
+    assert np.allclose(real_scene.depth, raw / 10000.0, atol=1e-6)
+    valid = real_scene.depth > 0
+    assert 0.3 < np.median(real_scene.depth[valid]) < 1.2
+    assert real_scene.color is not None and real_scene.color.shape == (480, 640, 3)
+
+
+def test_real_affordance_post_processing(real_scene: Scene, real_dir: Path) -> None:
+    aff = real_scene.affordance
+    assert aff.min() >= 0 and aff.max() <= 0.9999
+    n = int(np.count_nonzero((aff > 0.5) & (real_scene.depth > 0)))
+    assert 12000 < n < 24000  # the spec quotes about 18 000 affordable points
+    # Background (depth equal to the empty tote's and colour unchanged) is zeroed before the
+    # blur, so the far interior of the background holds no affordance.
+    bg = read_png(real_dir / "test-background.depth.png") / 10000.0
+    same = (bg > 0) & (np.abs(real_scene.depth - bg) <= 0.02)
+    assert np.mean(aff[same] > 0.5) < 0.05
+
+
+def test_without_post_processing_keeps_the_raw_map(real_dir: Path) -> None:
+    raw = load_suction_fcn(real_dir, postprocess=False)
+    assert raw.affordance.max() <= 0.9999
+    assert np.count_nonzero(raw.affordance > 0.5) > np.count_nonzero(
+        load_suction_fcn(real_dir).affordance > 0.5
+    )
+
+
+def test_missing_folder_and_files(tmp_path: Path, real_dir: Path) -> None:
+    with pytest.raises(InputFileError, match="not found"):
+        load_suction_fcn(tmp_path / "nope")
+    partial = tmp_path / "partial"
+    partial.mkdir()
+    for f in SUCTION_FCN_FILES[:3]:
+        shutil.copy(real_dir / f, partial / f)
+    with pytest.raises(InputFileError, match="missing"):
+        load_suction_fcn(partial)
+    with pytest.raises(InputFileError, match="expected a Suction FCN folder"):
+        load_scene(tmp_path / "nothing-here")

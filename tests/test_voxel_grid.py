@@ -1,0 +1,37 @@
+import numpy as np
+import pytest
+
+from planner import ResourceLimitError
+from planner.voxel_grid import voxelize
+
+
+def test_shape_and_threshold() -> None:
+    rng = np.random.default_rng(0)
+    # 11 points in one cell, 10 in another, 3 in a third.
+    # Points well inside their cells; the first point pins the minimum bound at the origin.
+    a = np.concatenate([np.zeros((1, 3)), rng.uniform(0.0005, 0.0045, (10, 3))])
+    b = rng.uniform(0.0005, 0.0045, (10, 3)) + [0.02, 0, 0]
+    c = rng.uniform(0.0005, 0.0045, (3, 3)) + [0, 0.010, 0]
+    pts = np.concatenate([a, b, c])
+    g = voxelize(pts, 0.005, 10)
+    lo, hi = pts.min(0), pts.max(0)
+    assert g.shape == tuple(int(s) for s in np.floor((hi - lo) / 0.005) + 1)
+    assert g.n_occupied == 1  # only the cell with more than 10 points
+    assert g.counts.tolist() == [11]
+    assert np.allclose(g.origin, lo)
+    centre = g.centers(g.occupied[0])
+    assert np.all(np.abs(centre - (lo + 0.0025)) < 1e-9)
+    assert voxelize(pts, 0.005, 2).n_occupied == 3
+    dense = g.dense()
+    assert dense.shape == g.shape and dense.sum() == 1
+
+
+def test_empty_points() -> None:
+    g = voxelize(np.zeros((0, 3)), 0.005, 10)
+    assert g.n_occupied == 0
+
+
+def test_too_many_cells_refused_with_size() -> None:
+    pts = np.array([[0.0, 0.0, 0.0], [100.0, 100.0, 100.0]])
+    with pytest.raises(ResourceLimitError, match="cells"):
+        voxelize(pts, 1e-5, 10)
