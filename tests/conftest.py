@@ -46,4 +46,6 @@ def array_4x4() -> Gripper:
 
 @pytest.fixture(scope="session")
 def scenes() -> dict[str, Scene]:
-    return {name: builtin_scene(name) for name in ("two_boxes", "large_box", "tilted_box", "sphere")}
+    return {
+        name: builtin_scene(name) for name in ("two_boxes", "large_box", "tilted_box", "sphere")
+    }

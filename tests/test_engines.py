@@ -15,8 +15,14 @@ from planner.voxel_grid import VoxelGrid
 
 def grid_from(occupied: np.ndarray, shape: tuple[int, int, int], voxel: float) -> VoxelGrid:
     occ = np.unique(occupied, axis=0) if occupied.size else np.zeros((0, 3), np.int64)
-    return VoxelGrid(np.zeros(3), voxel, shape, occ.astype(np.int64), np.ones(len(occ), np.int64),
-                     np.zeros(0, np.int64))
+    return VoxelGrid(
+        np.zeros(3),
+        voxel,
+        shape,
+        occ.astype(np.int64),
+        np.ones(len(occ), np.int64),
+        np.zeros(0, np.int64),
+    )
 
 
 def brute_force(grid: VoxelGrid, offsets: np.ndarray, h: int, min_cups: int) -> set[tuple]:
@@ -38,12 +44,18 @@ def brute_force(grid: VoxelGrid, offsets: np.ndarray, h: int, min_cups: int) -> 
 
 
 def as_set(c: Candidates) -> set[tuple]:
-    return {(int(k), *map(int, cell), int(m)) for k, cell, m in zip(c.orientation, c.cell, c.mask, strict=True)}
+    return {
+        (int(k), *map(int, cell), int(m))
+        for k, cell, m in zip(c.orientation, c.cell, c.mask, strict=True)
+    }
 
 
 def same(a: Candidates, b: Candidates) -> bool:
-    return (np.array_equal(a.orientation, b.orientation) and np.array_equal(a.cell, b.cell)
-            and np.array_equal(a.mask, b.mask))
+    return (
+        np.array_equal(a.orientation, b.orientation)
+        and np.array_equal(a.cell, b.cell)
+        and np.array_equal(a.mask, b.mask)
+    )
 
 
 GRIPPERS = {"two_cup": 0.005, "four_cup": 0.005, "array_4x4": 0.02}
@@ -64,8 +76,11 @@ def test_engines_agree_on_random_grids(name, shape, density, n_orient, min_cups,
     rng = np.random.default_rng(seed)
     occupied = np.argwhere(rng.random(shape) < density)
     grid = grid_from(occupied, shape, voxel)
-    rots = rotation(rng.uniform(0, 2 * np.pi, n_orient), rng.uniform(0, np.pi / 3, n_orient),
-                    rng.uniform(0, 2 * np.pi, n_orient))
+    rots = rotation(
+        rng.uniform(0, 2 * np.pi, n_orient),
+        rng.uniform(0, np.pi / 3, n_orient),
+        rng.uniform(0, 2 * np.pi, n_orient),
+    )
     h = half_size(gripper, voxel)
     off = kernel_offsets(rots, gripper.cup_positions, voxel)
     m = min(min_cups, gripper.n_cups)

@@ -16,7 +16,11 @@ from planner.orientations import (
 
 def test_rotation_convention() -> None:
     rng = np.random.default_rng(1)
-    phi, theta, gamma = rng.uniform(0, 2 * np.pi, 20), rng.uniform(0, np.pi / 2, 20), rng.uniform(0, 6, 20)
+    phi, theta, gamma = (
+        rng.uniform(0, 2 * np.pi, 20),
+        rng.uniform(0, np.pi / 2, 20),
+        rng.uniform(0, 6, 20),
+    )
     r = rotation(phi, theta, gamma)
     assert np.allclose(r @ np.transpose(r, (0, 2, 1)), np.eye(3), atol=1e-12)
     assert np.allclose(np.linalg.det(r), 1)
@@ -58,7 +62,9 @@ def test_top_ten_percent_rule() -> None:
     cfg = PlannerConfig()
     o = sample_orientations(np.array(normals), np.array([[0.025, 0, 0], [-0.025, 0, 0]]), cfg)
     counts = np.array([1000, *range(1, 21)])
-    kept = [0] + [e for e, c in zip(tilted, counts[1:], strict=True) if c >= np.percentile(counts, 90)]
+    kept = [0] + [
+        e for e, c in zip(tilted, counts[1:], strict=True) if c >= np.percentile(counts, 90)
+    ]
     assert o.n_keys == 21 and o.n_keys_kept == len(kept) == 3
     m = offline_map(10.0, 15.0, 60.0)
     assert set(np.unique(o.direction).tolist()) == set(np.flatnonzero(m[kept].any(0)).tolist())

@@ -7,8 +7,16 @@ from planner import Gripper, PlannerConfig, ResourceLimitError, Scene, plan
 from planner.points import project
 from planner.scenes import Box, render
 
-STAGES = ["points", "voxel grid", "orientations", "kernels", "convolution", "normal check",
-          "clustering", "ranking"]
+STAGES = [
+    "points",
+    "voxel grid",
+    "orientations",
+    "kernels",
+    "convolution",
+    "normal check",
+    "clustering",
+    "ranking",
+]
 
 
 def objects_under(scene: Scene, centers: np.ndarray) -> list[int]:
@@ -27,7 +35,9 @@ def test_two_boxes_one_cup_on_each(scenes: dict[str, Scene], two_cup: Gripper) -
     assert r.reason == ""
 
 
-def test_large_box_both_cups_along_the_long_axis(scenes: dict[str, Scene], two_cup: Gripper) -> None:
+def test_large_box_both_cups_along_the_long_axis(
+    scenes: dict[str, Scene], two_cup: Gripper
+) -> None:
     b = plan(scenes["large_box"], two_cup).best
     assert b is not None and b.kind == "multi" and b.n_objects == 1 and b.active.all()
     assert objects_under(scenes["large_box"], b.cup_centers) == [1, 1]
@@ -36,7 +46,9 @@ def test_large_box_both_cups_along_the_long_axis(scenes: dict[str, Scene], two_c
     assert b.scores[2] > 0.95  # J_o rewards cups along the object's major axis
 
 
-def test_tilted_box_is_approached_along_its_normal(scenes: dict[str, Scene], two_cup: Gripper) -> None:
+def test_tilted_box_is_approached_along_its_normal(
+    scenes: dict[str, Scene], two_cup: Gripper
+) -> None:
     b = plan(scenes["tilted_box"], two_cup).best
     assert b is not None and b.kind == "multi"
     # The top face's normal (0, 0, -1) turned 20 degrees about y; check it against the truth.

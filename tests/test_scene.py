@@ -33,8 +33,12 @@ def test_bad_arrays_are_refused(mutate, match) -> None:  # type: ignore[no-untyp
 
 @pytest.mark.parametrize(
     "k",
-    [np.zeros((3, 3)), np.eye(2), np.array([[500.0, 0, 32], [0, -500.0, 24], [0, 0, 1]]),
-     np.array([[500.0, 0, 32], [0, 500.0, 24], [0, 0, 0]])],
+    [
+        np.zeros((3, 3)),
+        np.eye(2),
+        np.array([[500.0, 0, 32], [0, -500.0, 24], [0, 0, 1]]),
+        np.array([[500.0, 0, 32], [0, 500.0, 24], [0, 0, 0]]),
+    ],
 )
 def test_bad_intrinsics(k: np.ndarray) -> None:
     d, a = flat()
@@ -46,7 +50,9 @@ def test_npz_round_trip(tmp_path: Path) -> None:
     d, a = flat()
     T = np.eye(4)
     T[:3, 3] = [0.1, 0.2, 0.3]
-    s = Scene.from_arrays(d, K, a, T_world_camera=T, name="flat", truth={"object_id": np.ones((48, 64))})
+    s = Scene.from_arrays(
+        d, K, a, T_world_camera=T, name="flat", truth={"object_id": np.ones((48, 64))}
+    )
     s.save(tmp_path / "s.npz")
     s2 = Scene.load(tmp_path / "s.npz")
     assert s2.name == "flat"

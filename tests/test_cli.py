@@ -1,0 +1,62 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner.cli import main
+
+
+def test_plan_builtin_summary(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["plan", "--scene", "builtin:two_boxes"]) == 0
+    out = capsys.readouterr().out
+    assert "multi-cup grasp, n_obj = 2" in out
+    for stage in ("points", "voxel grid", "convolution", "normal check", "ranking", "total"):
+        assert stage in out
+    assert "cup 0    ON" in out
+
+
+def test_plan_real_scene_json(capsys: pytest.CaptureFixture[str], real_dir: Path) -> None:
+    assert main(["plan", "--scene", str(real_dir), "--gripper", "four_cup", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["kind"] == "multi" and data["best"]["n_objects"] >= 1
+    assert sum(data["best"]["active"]) >= 2
+    assert [s["name"] for s in data["trace"]][:2] == ["points", "voxel grid"]
+    assert data["gripper"]["name"] == "four_cup"
+
+
+def test_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[str], real_dir: Path) -> None:
+    from planner import Scene
+
+    s = Scene.from_arrays(
+        np.full((60, 80), 0.6, np.float32),
+        np.array([[600.0, 0, 40], [0, 600.0, 30], [0, 0, 1]]),
+        np.zeros((60, 80), np.float32),
+    )
+    s.save(tmp_path / "empty.npz")
+    assert main(["plan", "--scene", str(tmp_path / "empty.npz")]) == 1
+    assert "no affordable point" in capsys.readouterr().out
+    assert main(["plan", "--scene", str(tmp_path / "missing.npz")]) == 2
+    assert "not found" in capsys.readouterr().err
+    assert main(["plan", "--scene", "builtin:bin", "--gripper", "nine_cup"]) == 2
+    err = capsys.readouterr().err
+    assert "two_cup" in err and "Traceback" not in err
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("voxel_size = [1]\n")
+    assert main(["plan", "--scene", "builtin:bin", "--config", str(cfg)]) == 2
+    assert "voxel_size" in capsys.readouterr().err
+
+
+def test_installed_entry_point() -> None:
+    exe = Path(sys.executable).parent / "multicup"
+    r = subprocess.run(
+        [str(exe), "plan", "--scene", "builtin:sphere"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "single-cup grasp" in r.stdout and "why" in r.stdout

@@ -1,0 +1,77 @@
+import numpy as np
+
+from planner.clustering import Clusters
+from planner.ranking import evaluate, sort_order, suppress
+
+K = np.array([[100.0, 0, 50], [0, 100.0, 50], [0, 0, 1]])
+
+
+def two_objects() -> Clusters:
+    """Labels 1 (left half) and 2 (right half) of a 100x100 image; distance grows with |u - c|."""
+    labels = np.zeros((100, 100), np.int32)
+    labels[:, :50] = 1
+    labels[:, 50:] = 2
+    u = np.arange(100)
+    dist = np.where(u < 50, np.abs(u - 25) / 25, np.abs(u - 75) / 25).astype(np.float32)
+    distance = np.tile(np.minimum(dist, 1), (100, 1))
+    axis = np.array([[0, 0, 0], [0, 1.0, 0], [1.0, 0, 0]])
+    return Clusters(labels, distance, axis, np.zeros((3, 3)), np.array([0, 5000, 5000]))
+
+
+def at_pixel(u: float, v: float, z: float = 1.0) -> np.ndarray:
+    return np.array([(u - 50) / 100 * z, (v - 50) / 100 * z, z])
+
+
+def test_two_objects_at_their_centres() -> None:
+    centers = np.array([[at_pixel(25, 50), at_pixel(75, 50)]])
+    n_obj, s = evaluate(centers, np.ones((1, 2), bool), two_objects(), K)
+    assert n_obj.tolist() == [2]
+    assert s[0].tolist() == [1.0, 1.0, 0.0]  # J_o is 0: no cluster holds two cups
+
+
+def test_one_object_two_cups_along_its_axis() -> None:
+    c = two_objects()
+    along = np.array([[at_pixel(25, 40), at_pixel(25, 60)]])  # along y, the axis of label 1
+    across = np.array([[at_pixel(15, 50), at_pixel(35, 50)]])
+    n1, s1 = evaluate(along, np.ones((1, 2), bool), c, K)
+    n2, s2 = evaluate(across, np.ones((1, 2), bool), c, K)
+    assert n1.tolist() == [1] and n2.tolist() == [1]
+    assert s1[0, 2] > 0.999 and s2[0, 2] < 1e-6
+    assert s1[0, 0] == 1.0 and s2[0, 0] == 1.0  # both means sit on the centroid column
+
+
+def test_off_centre_and_inactive_cups() -> None:
+    c = two_objects()
+    centers = np.array([[at_pixel(45, 50), at_pixel(75, 50)]])
+    _, s = evaluate(centers, np.ones((1, 2), bool), c, K)
+    d = np.array([20 / 25, 0.0])
+    assert np.allclose(s[0, :2], [1 - d.mean(), 1 - d.var()])
+    n_obj, s_single = evaluate(centers, np.array([[False, True]]), c, K)
+    assert n_obj.tolist() == [1] and s_single[0, 0] == 1.0
+
+
+def test_cups_off_every_cluster_hold_nothing() -> None:
+    c = two_objects()
+    centers = np.array([[at_pixel(-40, 50), at_pixel(-30, 50)]])  # projects outside the image
+    n_obj, s = evaluate(centers, np.ones((1, 2), bool), c, K)
+    assert n_obj.tolist() == [0] and s[0].tolist() == [0.0, 0.0, 0.0]
+
+
+def test_two_level_sort_with_tie_break() -> None:
+    n_obj = np.array([1, 2, 2, 1, 2])
+    score = np.array([2.9, 1.90, 1.99, 2.0, 1.50])
+    err = np.array([0.0, 1.0, 9.0, 0.0, 0.0])
+    order = sort_order(n_obj, score, err, tie_tol=0.05)
+    # n_obj 2 first; 1.99 and 1.90 are not within 0.05, so J decides; then 1.50; then n_obj 1.
+    assert order.tolist() == [2, 1, 4, 0, 3]
+    tied = sort_order(n_obj, np.array([2.9, 1.97, 1.99, 2.0, 1.5]), err, tie_tol=0.05)
+    assert tied.tolist()[:2] == [1, 2]  # within 0.05: the squarer approach wins
+
+
+def test_suppression_folds_near_duplicates() -> None:
+    pos = np.array([[0, 0, 0], [0.005, 0, 0], [0.05, 0, 0], [0.002, 0, 0]], float)
+    rot = np.stack([np.eye(3)] * 4)
+    c, s = np.cos(np.radians(30)), np.sin(np.radians(30))
+    rot[3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]  # near in space but turned 30 degrees
+    kept = suppress(np.arange(4), pos, rot, 0.01, 10.0)
+    assert kept.tolist() == [0, 2, 3]
