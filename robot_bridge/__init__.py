@@ -1,0 +1,2 @@
+"""multicup robot bridge: reachability (Pinocchio), messages, the Zenoh bridge, simulated
+arm and valve controllers, and the audit log."""

@@ -1,0 +1,108 @@
+"""The audit log: every plan, approval, command, acknowledgement and fault, appended durably.
+
+SQLite in WAL mode with synchronous=FULL: a row is on disk when ``append`` returns, and a crash
+of any process leaves every earlier row readable. Several processes may append at once.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS events (
+    seq INTEGER PRIMARY KEY AUTOINCREMENT,
+    ts REAL NOT NULL,
+    kind TEXT NOT NULL,
+    plan_id TEXT,
+    command_id TEXT,
+    session TEXT,
+    payload TEXT NOT NULL
+);
+CREATE INDEX IF NOT EXISTS events_command ON events(command_id);
+CREATE INDEX IF NOT EXISTS events_plan ON events(plan_id);
+"""
+
+KINDS = ("plan", "approval", "rejection", "command", "ack", "fault", "cycle", "estop", "state")
+
+
+@dataclass(frozen=True)
+class Event:
+    """One audit row."""
+
+    seq: int
+    ts: float
+    kind: str
+    plan_id: str | None
+    command_id: str | None
+    session: str | None
+    payload: dict[str, Any]
+
+    def line(self) -> str:
+        t = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(self.ts))
+        ids = " ".join(f"{k}={v}" for k, v in (("plan", self.plan_id), ("cmd", self.command_id),
+                                               ("session", self.session)) if v)
+        body = json.dumps(self.payload, separators=(",", ":"))
+        if len(body) > 160:
+            body = body[:157] + "..."
+        return f"{self.seq:6d} {t}.{int(self.ts % 1 * 1000):03d} {self.kind:<9s} {ids} {body}"
+
+
+class AuditLog:
+    """Append-only event log in one SQLite file (thread-safe)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.Lock()
+        self._db = sqlite3.connect(str(self.path), check_same_thread=False, timeout=10.0,
+                                   isolation_level=None)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=FULL")
+        self._db.executescript(SCHEMA)
+
+    def append(self, kind: str, payload: dict[str, Any] | None = None, *, plan_id: str | None = None,
+               command_id: str | None = None, session: str | None = None) -> int:
+        if kind not in KINDS:
+            raise ValueError(f"audit kind {kind!r}: expected one of {KINDS}")
+        body = json.dumps(payload or {}, default=_jsonable, separators=(",", ":"))
+        with self._lock:
+            cur = self._db.execute(
+                "INSERT INTO events (ts, kind, plan_id, command_id, session, payload) "
+                "VALUES (?, ?, ?, ?, ?, ?)", (time.time(), kind, plan_id, command_id, session, body))
+            return int(cur.lastrowid or 0)
+
+    def events(self, *, kind: str | None = None, plan_id: str | None = None,
+               command_id: str | None = None, since: int = 0, limit: int | None = None) -> list[Event]:
+        q = "SELECT seq, ts, kind, plan_id, command_id, session, payload FROM events WHERE seq > ?"
+        args: list[Any] = [since]
+        for col, val in (("kind", kind), ("plan_id", plan_id), ("command_id", command_id)):
+            if val is not None:
+                q += f" AND {col} = ?"
+                args.append(val)
+        q += " ORDER BY seq"
+        if limit is not None:
+            q += " LIMIT ?"
+            args.append(limit)
+        with self._lock:
+            rows = self._db.execute(q, args).fetchall()
+        return [Event(r[0], r[1], r[2], r[3], r[4], r[5], json.loads(r[6])) for r in rows]
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+
+def _jsonable(o: Any) -> Any:
+    import numpy as np
+
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.integer | np.floating | np.bool_):
+        return o.item()
+    return str(o)

@@ -1,0 +1,218 @@
+"""The robot cell: arm model, camera and gripper mounting, bin walls, Zenoh and timeouts."""
+
+from __future__ import annotations
+
+import site
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planner.gripper import Gripper
+from planner.tomlio import read_toml
+from robot_bridge.errors import CellConfigError
+from robot_bridge.transforms import from_rpy_deg
+from static import static_path
+
+ERD_PREFIX = "example-robot-data:"
+ERD_ROBOTS = {"ur5": ("ur_description/urdf/ur5_robot.urdf", "ur_description/srdf/ur5.srdf")}
+
+
+def example_robot_data_share() -> Path:
+    """The ``share`` folder holding ``example-robot-data`` (installed by its PyPI package)."""
+    roots = [*sys.path, *site.getsitepackages(), site.getusersitepackages()]
+    for root in roots:
+        share = Path(root) / "cmeel.prefix" / "share"
+        if (share / "example-robot-data" / "robots").is_dir():
+            return share
+    raise CellConfigError(
+        "robot urdf: example-robot-data is not installed, expected its package "
+        "(pip install example-robot-data) or a URDF path in the cell config"
+    )
+
+
+def resolve_robot_file(spec: str, which: int) -> tuple[Path, list[Path]]:
+    """``example-robot-data:NAME`` or a path -> (file, package dirs to find meshes in)."""
+    if spec.startswith(ERD_PREFIX):
+        name = spec[len(ERD_PREFIX):]
+        if name not in ERD_ROBOTS:
+            raise CellConfigError(
+                f"robot {spec!r}: unknown, expected one of "
+                f"{[ERD_PREFIX + n for n in ERD_ROBOTS]} or a file path"
+            )
+        share = example_robot_data_share()
+        return share / "example-robot-data" / "robots" / ERD_ROBOTS[name][which], [share]
+    p = Path(spec)
+    if not p.is_file():
+        raise CellConfigError(f"robot file {spec!r}: not found, expected a URDF/SRDF file")
+    return p, []
+
+
+@dataclass(frozen=True)
+class Wall:
+    """A box in the base frame: centre (3,) and size (3,) metres."""
+
+    name: str
+    center: np.ndarray
+    size: np.ndarray
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    """How to reach the cell's Zenoh network (see static/cells/default.toml)."""
+
+    router_endpoint: str = "tcp/127.0.0.1:7447"
+    lease_ms: int = 1500
+    user: str = ""
+    password: str = ""
+    credentials_file: str = ""
+    tls_root_ca: str = ""
+    tls_certificate: str = ""
+    tls_private_key: str = ""
+
+
+@dataclass(frozen=True)
+class CellConfig:
+    """One robot cell.
+
+    Attributes:
+        name: cell name, the ``<cell>`` of the key expressions.
+        urdf, srdf: resolved robot files; package_dirs: where meshes are found.
+        flange_frame: the URDF frame of the tool flange.
+        home_q, place_q: (6,) joint configurations, radians.
+        joint_speed: rad/s used to time joint moves.
+        T_base_camera: (4, 4) camera-to-base transform.
+        T_flange_tcp: (4, 4) tool-flange-to-TCP transform of the gripper.
+        gripper: the mounted gripper (its valve channel per cup).
+        body_size: (3,) gripper body box, metres.
+        pregrasp_offset, lift_height: metres.
+        ik_max_iterations, ik_tolerance, ik_restarts, collision_margin: reachability bounds.
+        walls: bin walls.
+        zenoh: network settings.
+        reply_margin_s, valve_timeout_s, liveliness_wait_s: timeouts, seconds.
+        seal_threshold_kpa: vacuum at or below which a cup holds a part.
+    """
+
+    name: str
+    urdf: Path
+    srdf: Path | None
+    package_dirs: tuple[Path, ...]
+    flange_frame: str
+    home_q: np.ndarray
+    place_q: np.ndarray
+    joint_speed: float
+    T_base_camera: np.ndarray
+    T_flange_tcp: np.ndarray
+    gripper: Gripper
+    body_size: np.ndarray
+    pregrasp_offset: float
+    lift_height: float
+    ik_max_iterations: int
+    ik_tolerance: float
+    ik_restarts: int
+    collision_margin: float
+    walls: tuple[Wall, ...]
+    zenoh: ZenohSettings = field(default_factory=ZenohSettings)
+    reply_margin_s: float = 2.0
+    valve_timeout_s: float = 2.0
+    liveliness_wait_s: float = 5.0
+    seal_threshold_kpa: float = -40.0
+
+    @classmethod
+    def load(cls, name_or_path: str | Path = "default") -> CellConfig:
+        """A cell TOML by name (``static/cells/NAME.toml``) or path."""
+        p = Path(str(name_or_path))
+        if p.suffix != ".toml" and not p.exists():
+            p = static_path("cells", f"{name_or_path}.toml")
+        return cls.from_dict(read_toml(p, "cell config"), str(p))
+
+    def with_gripper(self, gripper: Gripper) -> CellConfig:
+        from dataclasses import replace
+
+        return replace(self, gripper=gripper)
+
+    def with_zenoh(self, **changes: Any) -> CellConfig:
+        from dataclasses import replace
+
+        return replace(self, zenoh=replace(self.zenoh, **changes))
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], source: str = "<dict>") -> CellConfig:
+        def get(section: str, key: str, kind: type | tuple[type, ...], default: Any = None) -> Any:
+            table = d.get(section, {}) if section else d
+            if not isinstance(table, dict):
+                raise CellConfigError(f"{source} [{section}]: found {table!r}, expected a table")
+            value = table.get(key, default)
+            if value is None:
+                raise CellConfigError(f"{source} {section}.{key}: missing")
+            if kind is float and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)
+            if not isinstance(value, kind) or isinstance(value, bool) and kind is not bool:
+                raise CellConfigError(
+                    f"{source} {section}.{key}: found {value!r}, expected {kind}"
+                )
+            return value
+
+        def vec(section: str, key: str, n: int, default: Any = None) -> np.ndarray:
+            v = get(section, key, list, default)
+            if len(v) != n or not all(isinstance(x, int | float) for x in v):
+                raise CellConfigError(
+                    f"{source} {section}.{key}: found {v!r}, expected {n} numbers"
+                )
+            return np.asarray(v, dtype=np.float64)
+
+        name = get("", "name", str)
+        if not name or "/" in name or "*" in name:
+            raise CellConfigError(f"{source} name: found {name!r}, expected a plain word")
+        urdf, pkgs = resolve_robot_file(get("robot", "urdf", str), 0)
+        srdf_spec = d.get("robot", {}).get("srdf", "")
+        srdf = resolve_robot_file(srdf_spec, 1)[0] if srdf_spec else None
+        pkgs += [Path(p) for p in get("robot", "package_dirs", list, [])]
+        grip_spec = get("gripper", "preset", str, "two_cup")
+        walls = []
+        for k, w in enumerate(d.get("bin_walls", [])):
+            if not isinstance(w, dict):
+                raise CellConfigError(f"{source} bin_walls[{k}]: expected a table")
+            wd = {"w": w}
+            walls.append(Wall(str(w.get("name", f"wall {k}")), vec_of(wd, "w", "center", source),
+                              vec_of(wd, "w", "size", source)))
+        z = d.get("zenoh", {})
+        zs = ZenohSettings(**{k: v for k, v in z.items() if k in ZenohSettings.__dataclass_fields__})
+        if not isinstance(zs.lease_ms, int) or zs.lease_ms < 100:
+            raise CellConfigError(f"{source} zenoh.lease_ms: found {zs.lease_ms!r}, expected >= 100")
+        cfg = cls(
+            name=name, urdf=urdf, srdf=srdf, package_dirs=tuple(pkgs),
+            flange_frame=get("robot", "flange_frame", str, "tool0"),
+            home_q=vec("robot", "home_q", 6), place_q=vec("robot", "place_q", 6),
+            joint_speed=get("robot", "joint_speed", float, 1.0),
+            T_base_camera=from_rpy_deg(list(vec("camera", "translation", 3)),
+                                       list(vec("camera", "rpy_deg", 3))),
+            T_flange_tcp=from_rpy_deg(list(vec("gripper", "flange_to_tcp_translation", 3)),
+                                      list(vec("gripper", "flange_to_tcp_rpy_deg", 3, [0, 0, 0]))),
+            gripper=Gripper.load(grip_spec),
+            body_size=vec("gripper", "body_size", 3, [0.09, 0.04, 0.1]),
+            pregrasp_offset=get("motion", "pregrasp_offset", float, 0.08),
+            lift_height=get("motion", "lift_height", float, 0.12),
+            ik_max_iterations=get("motion", "ik_max_iterations", int, 150),
+            ik_tolerance=get("motion", "ik_tolerance", float, 1e-4),
+            ik_restarts=get("motion", "ik_restarts", int, 3),
+            collision_margin=get("motion", "collision_margin", float, 0.005),
+            walls=tuple(walls), zenoh=zs,
+            reply_margin_s=get("timeouts", "reply_margin_s", float, 2.0),
+            valve_timeout_s=get("timeouts", "valve_s", float, 2.0),
+            liveliness_wait_s=get("timeouts", "liveliness_wait_s", float, 5.0),
+            seal_threshold_kpa=get("valves", "seal_threshold_kpa", float, -40.0),
+        )
+        for attr in ("joint_speed", "pregrasp_offset", "reply_margin_s", "valve_timeout_s"):
+            if not getattr(cfg, attr) > 0:
+                raise CellConfigError(f"{source} {attr}: found {getattr(cfg, attr)}, expected > 0")
+        return cfg
+
+
+def vec_of(d: dict[str, Any], table: str, key: str, source: str) -> np.ndarray:
+    v = d[table].get(key)
+    if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, int | float) for x in v)):
+        raise CellConfigError(f"{source} bin_walls.{key}: found {v!r}, expected 3 numbers")
+    return np.asarray(v, dtype=np.float64)

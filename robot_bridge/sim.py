@@ -1,0 +1,267 @@
+"""Simulated arm and valve controllers speaking the real protocol over a real Zenoh session,
+and the simulated cell that runs both behind a router: the embedded default of multicup."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from planner.scene import Scene
+from robot_bridge.cell_config import CellConfig
+from robot_bridge.controller import CommandServer, Faults
+from robot_bridge.keys import Keys
+from robot_bridge.messages import Ack, ArmCommand, ArmState, EStop, ValveCommand, ValveState, decode
+from robot_bridge.reachability import Reachability
+from robot_bridge.transforms import inverse
+from robot_bridge.zenoh_session import open_session
+
+STATE_HZ_MOVING = 50.0
+STATE_HZ_IDLE = 5.0
+
+
+class SimArm:
+    """Interpolates joint motion in time (smooth cosine profile), publishes its state, stops at
+    once on a stop command or an e-stop, and refuses targets outside its joint limits."""
+
+    def __init__(self, cell: CellConfig, reach: Reachability, faults: Faults | None = None) -> None:
+        self.cell = cell
+        self.keys = Keys(cell.name)
+        self.reach = reach
+        self.faults = faults or Faults()
+        self.q = cell.home_q.copy()
+        self.phase = "idle"
+        self.command_id: str | None = None
+        self.estopped = False
+        self._stop = threading.Event()
+        self._closed = threading.Event()
+        self._lock = threading.Lock()
+        self.session = open_session(cell.zenoh, "client")
+        self.pub = self.session.declare_publisher(self.keys.arm_state)
+        self.estop_sub = self.session.declare_subscriber(self.keys.estop, self._on_estop)
+        self.server = CommandServer(self.session, self.keys.arm_cmd, ArmCommand, self._execute,
+                                    self.faults, urgent=self._urgent)
+        self.token = self.session.liveliness().declare_token(self.keys.alive("arm"))
+        self._ticker = threading.Thread(target=self._publish_loop, name="sim arm state", daemon=True)
+        self._ticker.start()
+
+    def _on_estop(self, sample: Any) -> None:
+        try:
+            e = decode(sample.payload.to_bytes(), EStop)
+        except Exception:
+            return
+        self.estopped = e.active
+        if e.active:
+            self._stop.set()
+
+    def _urgent(self, cmd: ArmCommand) -> Ack | None:
+        if cmd.step == "stop":
+            self._stop.set()
+            return Ack(cmd.id, True, "done", "stopped", self.state_dict())
+        if self.estopped:
+            return Ack(cmd.id, False, "rejected", "e-stop active: motion refused", self.state_dict())
+        return None
+
+    def _execute(self, cmd: ArmCommand) -> Ack:
+        target = np.asarray(cmd.q, dtype=np.float64)
+        bad = self.reach.limits_reason(target)
+        if bad:
+            return Ack(cmd.id, False, "rejected", f"target {bad}", self.state_dict())
+        if self.estopped:
+            return Ack(cmd.id, False, "rejected", "e-stop active: motion refused", self.state_dict())
+        self._stop.clear()
+        start = self.q.copy()
+        t0 = time.monotonic()
+        dur = max(cmd.duration_s, 1e-3)
+        with self._lock:
+            self.phase, self.command_id = "moving", cmd.id
+        die_at = self.faults.die_after_s
+        while True:
+            s = min((time.monotonic() - t0) / dur, 1.0)
+            blend = 0.5 - 0.5 * math.cos(math.pi * s)
+            with self._lock:
+                self.q = start + (target - start) * blend
+            if die_at is not None and time.monotonic() - t0 >= die_at:
+                self.faults.die_after_s = None
+                self.die()
+                return Ack(cmd.id, False, "failed", "controller died")
+            if self._stop.is_set():
+                with self._lock:
+                    self.phase = "estop" if self.estopped else "stopped"
+                return Ack(cmd.id, False, "stopped", "halted by " + ("e-stop" if self.estopped else
+                                                                     "stop"), self.state_dict())
+            if s >= 1.0:
+                break
+            time.sleep(1.0 / STATE_HZ_MOVING)
+        with self._lock:
+            self.phase, self.command_id = "idle", None
+        return Ack(cmd.id, True, "done", "", self.state_dict())
+
+    def state_dict(self) -> dict[str, Any]:
+        with self._lock:
+            return ArmState([float(v) for v in self.q], self.phase, self.command_id).to_dict()
+
+    def _publish_loop(self) -> None:
+        while not self._closed.is_set():
+            try:
+                self.pub.put(ArmState([float(v) for v in self.q], self.phase, self.command_id).to_json())
+            except Exception:
+                return
+            self._closed.wait(1.0 / (STATE_HZ_MOVING if self.phase == "moving" else STATE_HZ_IDLE))
+
+    def die(self) -> None:
+        """Vanish as a crashed process would: no more replies, token and session gone."""
+        self._closed.set()
+        self.server.close()
+        try:
+            self.session.close()
+        except Exception:
+            pass
+
+    def close(self) -> None:
+        if not self._closed.is_set():
+            self.die()
+
+
+class SimValve:
+    """Per-cup valves: vacuum builds on a cup that touches an object in the scene (a cup on
+    nothing stays near ambient); once sealed, the part moves with the gripper until the cup is
+    switched off. Cup positions come from the arm's published joint state."""
+
+    SEALED_KPA = -65.0
+    OPEN_KPA = -8.0
+
+    def __init__(self, cell: CellConfig, reach: Reachability, scene: Scene,
+                 faults: Faults | None = None, contact_tol: float = 0.012) -> None:
+        self.cell = cell
+        self.keys = Keys(cell.name)
+        self.reach = reach
+        self.faults = faults or Faults()
+        self.n = cell.gripper.n_cups
+        self.on = [False] * self.n
+        self.attached = [False] * self.n
+        self.q = cell.home_q.copy()
+        self.history: list[dict[str, str]] = []  # every applied cups map, for tests and replay
+        self.contact_tol = contact_tol
+        surface = scene.affordance > 0.05
+        if "object_id" in scene.truth:
+            surface = np.asarray(scene.truth["object_id"]) > 0
+        surface &= scene.depth > 0
+        from planner.points import backproject
+
+        rows, cols = np.nonzero(surface)
+        pts = backproject(rows.astype(float), cols.astype(float),
+                          scene.depth[rows, cols].astype(float), scene.K)
+        self.tree = cKDTree(pts) if len(pts) else None
+        self.T_camera_base = inverse(cell.T_base_camera)
+        self._lock = threading.Lock()
+        self._closed = threading.Event()
+        self.session = open_session(cell.zenoh, "client")
+        self.pub = self.session.declare_publisher(self.keys.valve_state)
+        self.arm_sub = self.session.declare_subscriber(self.keys.arm_state, self._on_arm)
+        self.estop_sub = self.session.declare_subscriber(self.keys.estop, self._on_estop)
+        self.server = CommandServer(self.session, self.keys.valve_cmd, ValveCommand, self._execute,
+                                    self.faults, limits={"n_cups": self.n})
+        self.token = self.session.liveliness().declare_token(self.keys.alive("valve"))
+        self._ticker = threading.Thread(target=self._publish_loop, name="sim valve", daemon=True)
+        self._ticker.start()
+
+    def _on_arm(self, sample: Any) -> None:
+        try:
+            s = decode(sample.payload.to_bytes(), ArmState)
+        except Exception:
+            return
+        with self._lock:
+            self.q = np.asarray(s.q)
+
+    def _on_estop(self, sample: Any) -> None:
+        # An e-stop freezes the valves as they are: dropping a lifted part is not safe.
+        pass
+
+    def cup_centers(self) -> np.ndarray:
+        """(n, 3) cup centres in the camera frame at the arm's current joints."""
+        T = self.T_camera_base @ self.reach.fk_tcp(self.q)
+        return self.cell.gripper.cup_positions @ T[:3, :3].T + T[:3, 3]
+
+    def _touching(self) -> np.ndarray:
+        if self.tree is None:
+            return np.zeros(self.n, dtype=bool)
+        d, _ = self.tree.query(self.cup_centers(), distance_upper_bound=self.contact_tol)
+        return np.isfinite(d)
+
+    def cups_state(self) -> dict[str, dict[str, Any]]:
+        with self._lock:
+            touching = self._touching()
+            out = {}
+            for i in range(self.n):
+                if self.on[i] and touching[i] and self.faults.leak_cup != i:
+                    self.attached[i] = True
+                sealed = self.on[i] and self.attached[i] and self.faults.leak_cup != i
+                kpa = self.SEALED_KPA if sealed else (self.OPEN_KPA if self.on[i] else 0.0)
+                out[str(i)] = {"on": self.on[i], "vacuum_kpa": kpa,
+                               "part_present": bool(kpa <= self.cell.seal_threshold_kpa)}
+            return out
+
+    def _execute(self, cmd: ValveCommand) -> Ack:
+        with self._lock:
+            for k, v in cmd.cups.items():
+                i = int(k)
+                self.on[i] = v == "on"
+                if not self.on[i]:
+                    self.attached[i] = False
+            if cmd.cups:
+                self.history.append(dict(cmd.cups))
+        # Vacuum takes a moment to build.
+        time.sleep(0.05)
+        return Ack(cmd.id, True, "done", "", {"cups": self.cups_state()})
+
+    def _publish_loop(self) -> None:
+        while not self._closed.is_set():
+            try:
+                self.pub.put(ValveState(self.cups_state()).to_json())
+            except Exception:
+                return
+            self._closed.wait(0.1)
+
+    def die(self) -> None:
+        self._closed.set()
+        self.server.close()
+        try:
+            self.session.close()
+        except Exception:
+            pass
+
+    def close(self) -> None:
+        if not self._closed.is_set():
+            self.die()
+
+
+class SimCell:
+    """A Zenoh router plus the simulated arm and valve controllers (each its own session)."""
+
+    def __init__(self, cell: CellConfig, scene: Scene, arm_faults: Faults | None = None,
+                 valve_faults: Faults | None = None) -> None:
+        self.cell = cell
+        self.router = open_session(cell.zenoh, "router")
+        self.reach = Reachability(cell)
+        # The valve model does FK in its own thread: give it its own Pinocchio data.
+        self.arm = SimArm(cell, self.reach, arm_faults)
+        self.valve = SimValve(cell, Reachability(cell), scene, valve_faults)
+
+    def close(self) -> None:
+        self.arm.close()
+        self.valve.close()
+        try:
+            self.router.close()
+        except Exception:
+            pass
+
+    def __enter__(self) -> SimCell:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
