@@ -1,5 +1,5 @@
 # The two commands of the README: `make run` (the main job) and `make test` (the tests).
-.PHONY: setup run test bench lint
+.PHONY: setup run test bench
 
 setup:
 	@bash scripts/setup.sh
@@ -15,3 +15,4 @@ test: setup
 
 bench: setup
 	.venv/bin/python bench/plan_bench.py
+	.venv/bin/python bench/bridge_bench.py

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -99,10 +99,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     return 0 if result.best is not None else 1
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="multicup", description=__doc__)
-    parser.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
-    sub = parser.add_subparsers(dest="command", required=True)
+def add_parsers(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("plan", help="plan a grasp on one scene and print it")
     p.add_argument(
         "--scene",
@@ -121,11 +118,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the full result as JSON")
     p.add_argument("--max-grasps", type=int, default=20, help="grasps listed in --json output")
     p.set_defaults(func=_cmd_plan)
+
+
+def build_parser(
+    extra: list[Callable[[argparse._SubParsersAction], None]] | None = None,
+) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="multicup", description=__doc__)
+    parser.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_parsers(sub)
+    for add in extra or []:
+        add(sub)
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+def run(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None) -> int:
+    """Parse and dispatch; MulticupError -> exit 2 with its message, never a traceback."""
     args = parser.parse_args(argv)
     try:
         code: int = args.func(args)
@@ -144,6 +152,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 3
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run(build_parser(), argv)
 
 
 if __name__ == "__main__":

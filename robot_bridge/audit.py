@@ -45,8 +45,15 @@ class Event:
 
     def line(self) -> str:
         t = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(self.ts))
-        ids = " ".join(f"{k}={v}" for k, v in (("plan", self.plan_id), ("cmd", self.command_id),
-                                               ("session", self.session)) if v)
+        ids = " ".join(
+            f"{k}={v}"
+            for k, v in (
+                ("plan", self.plan_id),
+                ("cmd", self.command_id),
+                ("session", self.session),
+            )
+            if v
+        )
         body = json.dumps(self.payload, separators=(",", ":"))
         if len(body) > 160:
             body = body[:157] + "..."
@@ -60,25 +67,42 @@ class AuditLog:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
-        self._db = sqlite3.connect(str(self.path), check_same_thread=False, timeout=10.0,
-                                   isolation_level=None)
+        self._db = sqlite3.connect(
+            str(self.path), check_same_thread=False, timeout=10.0, isolation_level=None
+        )
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=FULL")
         self._db.executescript(SCHEMA)
 
-    def append(self, kind: str, payload: dict[str, Any] | None = None, *, plan_id: str | None = None,
-               command_id: str | None = None, session: str | None = None) -> int:
+    def append(
+        self,
+        kind: str,
+        payload: dict[str, Any] | None = None,
+        *,
+        plan_id: str | None = None,
+        command_id: str | None = None,
+        session: str | None = None,
+    ) -> int:
         if kind not in KINDS:
             raise ValueError(f"audit kind {kind!r}: expected one of {KINDS}")
         body = json.dumps(payload or {}, default=_jsonable, separators=(",", ":"))
         with self._lock:
             cur = self._db.execute(
                 "INSERT INTO events (ts, kind, plan_id, command_id, session, payload) "
-                "VALUES (?, ?, ?, ?, ?, ?)", (time.time(), kind, plan_id, command_id, session, body))
+                "VALUES (?, ?, ?, ?, ?, ?)",
+                (time.time(), kind, plan_id, command_id, session, body),
+            )
             return int(cur.lastrowid or 0)
 
-    def events(self, *, kind: str | None = None, plan_id: str | None = None,
-               command_id: str | None = None, since: int = 0, limit: int | None = None) -> list[Event]:
+    def events(
+        self,
+        *,
+        kind: str | None = None,
+        plan_id: str | None = None,
+        command_id: str | None = None,
+        since: int = 0,
+        limit: int | None = None,
+    ) -> list[Event]:
         q = "SELECT seq, ts, kind, plan_id, command_id, session, payload FROM events WHERE seq > ?"
         args: list[Any] = [since]
         for col, val in (("kind", kind), ("plan_id", plan_id), ("command_id", command_id)):

@@ -39,8 +39,19 @@ from robot_bridge.messages import (
 from robot_bridge.reachability import Reach, Reachability
 from robot_bridge.zenoh_session import open_session
 
-STEPS = ("approval", "controllers", "reachability", "pregrasp", "valves on", "approach",
-         "part present", "lift", "place", "valves off", "home")
+STEPS = (
+    "approval",
+    "controllers",
+    "reachability",
+    "pregrasp",
+    "valves on",
+    "approach",
+    "part present",
+    "lift",
+    "place",
+    "valves off",
+    "home",
+)
 
 
 @dataclass(frozen=True)
@@ -74,15 +85,20 @@ class CycleReport:
     reach: Reach | None = None
 
 
-class _Abort(Exception):
+class _CycleStoppedError(Exception):
     pass
 
 
 class Bridge:
     """The console's side of the cell: commands out, states and liveliness in."""
 
-    def __init__(self, cell: CellConfig, audit: AuditLog, reach: Reachability | None = None,
-                 session_id: str = "bridge") -> None:
+    def __init__(
+        self,
+        cell: CellConfig,
+        audit: AuditLog,
+        reach: Reachability | None = None,
+        session_id: str = "bridge",
+    ) -> None:
         self.cell = cell
         self.keys = Keys(cell.name)
         self.audit = audit
@@ -100,8 +116,9 @@ class Bridge:
         self._abort_reason = ""
         self.session = open_session(cell.zenoh, "client")
         self._subs = [
-            self.session.liveliness().declare_subscriber(self.keys.prefix + "/alive/*",
-                                                         self._on_alive, history=True),
+            self.session.liveliness().declare_subscriber(
+                self.keys.prefix + "/alive/*", self._on_alive, history=True
+            ),
             self.session.declare_subscriber(self.keys.arm_state, self._on_arm),
             self.session.declare_subscriber(self.keys.valve_state, self._on_valve),
             self.session.declare_subscriber(self.keys.estop, self._on_estop),
@@ -183,26 +200,42 @@ class Bridge:
         self.estop_pub.put(msg.to_json())
         self.estopped = False
 
-    def approve(self, grasp: Grasp, plan_id: str, scene_id: str, session: str,
-                mode: str = "manual") -> str:
+    def approve(
+        self, grasp: Grasp, plan_id: str, scene_id: str, session: str, mode: str = "manual"
+    ) -> str:
         """Record an operator's approval of ``grasp``; returns the approval id."""
         approval_id = new_id()
-        self.audit.append("approval", {"grasp": grasp.to_dict(), "scene_id": scene_id,
-                                       "mode": mode}, plan_id=plan_id, command_id=approval_id,
-                          session=session)
+        self.audit.append(
+            "approval",
+            {"grasp": grasp.to_dict(), "scene_id": scene_id, "mode": mode},
+            plan_id=plan_id,
+            command_id=approval_id,
+            session=session,
+        )
         return approval_id
 
     def reject(self, grasp: Grasp, plan_id: str, session: str, reason: str = "") -> None:
-        self.audit.append("rejection", {"grasp": grasp.to_dict(), "reason": reason},
-                          plan_id=plan_id, session=session)
+        self.audit.append(
+            "rejection",
+            {"grasp": grasp.to_dict(), "reason": reason},
+            plan_id=plan_id,
+            session=session,
+        )
 
     def current_q(self) -> np.ndarray:
         s = self.arm_state
         return np.asarray(s.q) if s is not None else self.cell.home_q.copy()
 
     # -- the pick ---------------------------------------------------------------------------
-    def execute(self, approval_id: str, grasp: Grasp, plan_id: str, scene_id: str, session: str,
-                on_step: Callable[[StepReport], None] | None = None) -> CycleReport:
+    def execute(
+        self,
+        approval_id: str,
+        grasp: Grasp,
+        plan_id: str,
+        scene_id: str,
+        session: str,
+        on_step: Callable[[StepReport], None] | None = None,
+    ) -> CycleReport:
         """Run one pick for an approved grasp (camera frame). Never raises for cell failures:
         they end the cycle and are in the report; raises :class:`ApprovalError` without a
         valid approval record."""
@@ -213,12 +246,21 @@ class Bridge:
         finally:
             self._cycle_lock.release()
 
-    def _execute(self, approval_id: str, grasp: Grasp, plan_id: str, scene_id: str, session: str,
-                 on_step: Callable[[StepReport], None] | None) -> CycleReport:
+    def _execute(
+        self,
+        approval_id: str,
+        grasp: Grasp,
+        plan_id: str,
+        scene_id: str,
+        session: str,
+        on_step: Callable[[StepReport], None] | None,
+    ) -> CycleReport:
         approvals = self.audit.events(kind="approval", command_id=approval_id)
         if not approvals or approvals[0].plan_id != plan_id:
-            raise ApprovalError(f"approval {approval_id!r}: no approval record for plan "
-                                f"{plan_id!r}; nothing moves without one")
+            raise ApprovalError(
+                f"approval {approval_id!r}: no approval record for plan "
+                f"{plan_id!r}; nothing moves without one"
+            )
         if self.audit.events(kind="cycle", command_id=approval_id):
             raise ApprovalError(f"approval {approval_id!r}: already used by a cycle; approve again")
         cycle_id = approval_id
@@ -227,20 +269,31 @@ class Bridge:
         if self.estopped:
             self._trigger_abort("e-stop active; release it first")
         steps: list[StepReport] = []
-        state = {"lifted": False, "valves": {}, "reach": None, "valves_on": False}
-        self.audit.append("cycle", {"event": "start", "grasp": grasp.to_dict()}, plan_id=plan_id,
-                          command_id=cycle_id, session=session)
-        ids = {"plan_id": plan_id, "scene_id": scene_id, "session": session}
+        state: dict[str, Any] = {"lifted": False, "valves": {}, "reach": None, "valves_on": False}
+        self.audit.append(
+            "cycle",
+            {"event": "start", "grasp": grasp.to_dict()},
+            plan_id=plan_id,
+            command_id=cycle_id,
+            session=session,
+        )
+
+        def arm_cmd(step_name: str, q: list[float], dur: float) -> ArmCommand:
+            return ArmCommand(new_id(), plan_id, scene_id, session, step_name, q, dur)
+
+        def valve_cmd(cups: dict[str, str]) -> ValveCommand:
+            return ValveCommand(new_id(), plan_id, scene_id, session, cups)
+
         n = self.cell.gripper.n_cups
         active = [int(i) for i in np.flatnonzero(grasp.active)]
 
         def step(name: str, fn: Callable[[], str]) -> None:
             t0 = time.perf_counter()
             if self._abort.is_set():
-                raise _Abort(self._abort_reason)
+                raise _CycleStoppedError(self._abort_reason)
             try:
                 detail = fn()
-            except _Abort as exc:
+            except _CycleStoppedError as exc:
                 rep = StepReport(name, False, (time.perf_counter() - t0) * 1000, str(exc))
                 steps.append(rep)
                 if on_step:
@@ -254,51 +307,73 @@ class Bridge:
         def alive_check() -> str:
             dead = [w for w in ("arm", "valve") if not self.alive.get(w)]
             if dead:
-                raise _Abort(f"controller(s) not alive: {', '.join(dead)}")
+                raise _CycleStoppedError(f"controller(s) not alive: {', '.join(dead)}")
             return "arm and valve alive"
 
         def reach_check() -> str:
             r = self.reach.check(grasp, self.current_q())
             state["reach"] = r
             if not r.reachable:
-                raise _Abort(f"unreachable: {r.reason}")
+                raise _CycleStoppedError(f"unreachable: {r.reason}")
             return f"reachable, joint path {r.cost:.2f} rad"
 
         def move(step_name: str, q: np.ndarray) -> Callable[[], str]:
             def run() -> str:
                 dq = float(np.max(np.abs(q - self.current_q())))
                 dur = round(dq / self.cell.joint_speed + 0.2, 3)
-                ack = self._command(self.keys.arm_cmd, ArmCommand(new_id(), step=step_name,
-                                    q=[float(v) for v in q], duration_s=dur, **ids),
-                                    dur + self.cell.reply_margin_s, "arm", plan_id, session)
+                ack = self._command(
+                    self.keys.arm_cmd,
+                    arm_cmd(step_name, [float(v) for v in q], dur),
+                    dur + self.cell.reply_margin_s,
+                    "arm",
+                    plan_id,
+                    session,
+                )
                 if not ack.ok:
-                    raise _Abort(f"arm {ack.status}: {ack.reason}")
+                    raise _CycleStoppedError(f"arm {ack.status}: {ack.reason}")
                 return f"arm at {step_name} in {dur:.2f} s"
+
             return run
 
         def valves(cups: dict[str, str], what: str) -> Callable[[], str]:
             def run() -> str:
-                ack = self._command(self.keys.valve_cmd, ValveCommand(new_id(), cups=cups, **ids),
-                                    self.cell.valve_timeout_s, "valve", plan_id, session)
+                ack = self._command(
+                    self.keys.valve_cmd,
+                    valve_cmd(cups),
+                    self.cell.valve_timeout_s,
+                    "valve",
+                    plan_id,
+                    session,
+                )
                 if not ack.ok:
-                    raise _Abort(f"valve {ack.status}: {ack.reason}")
+                    raise _CycleStoppedError(f"valve {ack.status}: {ack.reason}")
                 state["valves"] = ack.state.get("cups", {})
                 state["valves_on"] = any(v == "on" for v in cups.values())
                 return what
+
             return run
 
         def part_check() -> str:
-            ack = self._command(self.keys.valve_cmd, ValveCommand(new_id(), cups={}, **ids),
-                                self.cell.valve_timeout_s, "valve", plan_id, session)
+            ack = self._command(
+                self.keys.valve_cmd,
+                valve_cmd({}),
+                self.cell.valve_timeout_s,
+                "valve",
+                plan_id,
+                session,
+            )
             if not ack.ok:
-                raise _Abort(f"valve {ack.status}: {ack.reason}")
+                raise _CycleStoppedError(f"valve {ack.status}: {ack.reason}")
             cups = ack.state.get("cups", {})
             state["valves"] = cups
-            missing = [f"cup {i} (valve {self.cell.gripper.valve_channels[i]}, "
-                       f"{cups.get(str(i), {}).get('vacuum_kpa', '?')} kPa)"
-                       for i in active if not cups.get(str(i), {}).get("part_present")]
+            missing = [
+                f"cup {i} (valve {self.cell.gripper.valve_channels[i]}, "
+                f"{cups.get(str(i), {}).get('vacuum_kpa', '?')} kPa)"
+                for i in active
+                if not cups.get(str(i), {}).get("part_present")
+            ]
             if missing:
-                raise _Abort("no part under " + ", ".join(missing))
+                raise _CycleStoppedError("no part under " + ", ".join(missing))
             return f"part present on cups {active}"
 
         on_map = {str(i): ("on" if i in active else "off") for i in range(n)}
@@ -308,7 +383,7 @@ class Bridge:
             step("approval", lambda: f"approval {approval_id} by {approvals[0].session}")
             step("controllers", alive_check)
             step("reachability", reach_check)
-            r: Reach = state["reach"]  # type: ignore[assignment]
+            r: Reach = state["reach"]
             assert r.q_pregrasp is not None and r.q_grasp is not None and r.q_lift is not None
             step("pregrasp", move("pregrasp", r.q_pregrasp))
             step("valves on", valves(on_map, f"cups {active} on, others off"))
@@ -320,78 +395,156 @@ class Bridge:
             step("valves off", valves(off_map, "all cups off"))
             state["lifted"] = False
             step("home", move("home", self.cell.home_q))
-        except _Abort as exc:
+        except _CycleStoppedError as exc:
             reason = str(exc)
-            self._safe_state(bool(state["lifted"]), bool(state["valves_on"]), ids, plan_id,
-                             session, off_map)
+            self._safe_state(
+                bool(state["lifted"]),
+                bool(state["valves_on"]),
+                arm_cmd,
+                valve_cmd(off_map),
+                plan_id,
+                session,
+            )
         ok = not reason
-        self.audit.append("cycle", {"event": "end", "ok": ok, "reason": reason,
-                                    "steps": [s.__dict__ for s in steps]},
-                          plan_id=plan_id, command_id=cycle_id, session=session)
-        return CycleReport(ok, tuple(steps), reason, cycle_id, dict(state["valves"]),  # type: ignore[arg-type]
-                           state["reach"])  # type: ignore[arg-type]
+        self.audit.append(
+            "cycle",
+            {"event": "end", "ok": ok, "reason": reason, "steps": [s.__dict__ for s in steps]},
+            plan_id=plan_id,
+            command_id=cycle_id,
+            session=session,
+        )
+        return CycleReport(
+            ok, tuple(steps), reason, cycle_id, dict(state["valves"]), state["reach"]
+        )
 
-    def _safe_state(self, lifted: bool, valves_on: bool, ids: dict[str, str], plan_id: str,
-                    session: str, off_map: dict[str, str]) -> None:
+    def _safe_state(
+        self,
+        lifted: bool,
+        valves_on: bool,
+        arm_cmd: Callable[[str, list[float], float], ArmCommand],
+        valves_off: ValveCommand,
+        plan_id: str,
+        session: str,
+    ) -> None:
         """Stop the arm; switch the valves off unless a part is held in the air."""
-        self.audit.append("fault", {"what": "cycle stopped", "reason": self._abort_reason,
-                                    "lifted": lifted}, plan_id=plan_id, session=session)
+        self.audit.append(
+            "fault",
+            {"what": "cycle stopped", "reason": self._abort_reason, "lifted": lifted},
+            plan_id=plan_id,
+            session=session,
+        )
         if self.alive.get("arm"):
             try:
-                self._command(self.keys.arm_cmd, ArmCommand(new_id(), step="stop", q=[],
-                              duration_s=0.0, **ids), 1.0, "arm", plan_id, session, abortable=False)
-            except _Abort:
+                self._command(
+                    self.keys.arm_cmd,
+                    arm_cmd("stop", [], 0.0),
+                    1.0,
+                    "arm",
+                    plan_id,
+                    session,
+                    abortable=False,
+                )
+            except _CycleStoppedError:
                 pass
         if valves_on and not lifted and self.alive.get("valve"):
             try:
-                self._command(self.keys.valve_cmd, ValveCommand(new_id(), cups=off_map, **ids),
-                              self.cell.valve_timeout_s, "valve", plan_id, session, abortable=False)
-            except _Abort:
+                self._command(
+                    self.keys.valve_cmd,
+                    valves_off,
+                    self.cell.valve_timeout_s,
+                    "valve",
+                    plan_id,
+                    session,
+                    abortable=False,
+                )
+            except _CycleStoppedError:
                 pass
 
-    def _command(self, key: str, msg: Message, timeout: float, who: str, plan_id: str,
-                 session: str, abortable: bool = True) -> Ack:
+    def _command(
+        self,
+        key: str,
+        msg: Message,
+        timeout: float,
+        who: str,
+        plan_id: str,
+        session: str,
+        abortable: bool = True,
+    ) -> Ack:
         """Send one command as a Zenoh query and wait for its acknowledgement, giving up at the
         timeout or as soon as the cycle is aborted (e-stop, lost controller)."""
         cid = msg.id  # type: ignore[attr-defined]
-        self.audit.append("command", {"key": key, "message": msg.to_dict()}, plan_id=plan_id,
-                          command_id=cid, session=session)
+        self.audit.append(
+            "command",
+            {"key": key, "message": msg.to_dict()},
+            plan_id=plan_id,
+            command_id=cid,
+            session=session,
+        )
+
+        def timed_out() -> _CycleStoppedError:
+            why = f"{who} controller did not answer within {timeout:.1f} s"
+            self.audit.append(
+                "fault",
+                {"what": "timeout", "key": key, "reason": why},
+                plan_id=plan_id,
+                command_id=cid,
+                session=session,
+            )
+            return _CycleStoppedError(why)
+
         replies: queue.Queue[Any] = queue.Queue()
         self.session.get(key, replies.put, payload=msg.to_json(), timeout=timeout)
         end = time.monotonic() + timeout
         while True:
             if abortable and self._abort.is_set():
-                self.audit.append("fault", {"what": "aborted while waiting", "key": key,
-                                            "reason": self._abort_reason},
-                                  plan_id=plan_id, command_id=cid, session=session)
-                raise _Abort(self._abort_reason)
+                self.audit.append(
+                    "fault",
+                    {"what": "aborted while waiting", "key": key, "reason": self._abort_reason},
+                    plan_id=plan_id,
+                    command_id=cid,
+                    session=session,
+                )
+                raise _CycleStoppedError(self._abort_reason)
             try:
                 reply = replies.get(timeout=0.01)
             except queue.Empty:
                 if time.monotonic() > end:
-                    why = f"{who} controller did not answer within {timeout:.1f} s"
-                    self.audit.append("fault", {"what": "timeout", "key": key, "reason": why},
-                                      plan_id=plan_id, command_id=cid, session=session)
-                    raise _Abort(why) from None
+                    raise timed_out() from None
                 continue
             if reply is None:
                 continue
             ok = getattr(reply, "ok", None)
             if ok is None:
-                why = f"{who} controller error reply: {reply.err.payload.to_string()}"
-                self.audit.append("fault", {"what": "error reply", "reason": why},
-                                  plan_id=plan_id, command_id=cid, session=session)
-                raise _Abort(why)
+                err = reply.err.payload.to_string()
+                if err == "Timeout":  # Zenoh's own answer when the query timed out
+                    raise timed_out()
+                why = f"{who} controller error reply: {err}"
+                self.audit.append(
+                    "fault",
+                    {"what": "error reply", "reason": why},
+                    plan_id=plan_id,
+                    command_id=cid,
+                    session=session,
+                )
+                raise _CycleStoppedError(why)
             try:
                 ack = decode(ok.payload.to_bytes(), Ack)
             except MessageError as exc:
-                self.audit.append("fault", {"what": "malformed ack", "reason": str(exc)},
-                                  plan_id=plan_id, command_id=cid, session=session)
-                raise _Abort(f"{who} controller sent a malformed reply: {exc}") from exc
-            self.audit.append("ack", ack.to_dict(), plan_id=plan_id, command_id=cid,
-                              session=session)
+                self.audit.append(
+                    "fault",
+                    {"what": "malformed ack", "reason": str(exc)},
+                    plan_id=plan_id,
+                    command_id=cid,
+                    session=session,
+                )
+                raise _CycleStoppedError(f"{who} controller sent a malformed reply: {exc}") from exc
+            self.audit.append(
+                "ack", ack.to_dict(), plan_id=plan_id, command_id=cid, session=session
+            )
             if ack.id != cid:
-                raise _Abort(f"{who} controller answered command {ack.id!r}, expected {cid!r}")
+                raise _CycleStoppedError(
+                    f"{who} controller answered command {ack.id!r}, expected {cid!r}"
+                )
             return ack
 
     def close(self) -> None:

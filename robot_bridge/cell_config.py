@@ -36,7 +36,7 @@ def example_robot_data_share() -> Path:
 def resolve_robot_file(spec: str, which: int) -> tuple[Path, list[Path]]:
     """``example-robot-data:NAME`` or a path -> (file, package dirs to find meshes in)."""
     if spec.startswith(ERD_PREFIX):
-        name = spec[len(ERD_PREFIX):]
+        name = spec[len(ERD_PREFIX) :]
         if name not in ERD_ROBOTS:
             raise CellConfigError(
                 f"robot {spec!r}: unknown, expected one of "
@@ -149,10 +149,8 @@ class CellConfig:
                 raise CellConfigError(f"{source} {section}.{key}: missing")
             if kind is float and isinstance(value, int) and not isinstance(value, bool):
                 value = float(value)
-            if not isinstance(value, kind) or isinstance(value, bool) and kind is not bool:
-                raise CellConfigError(
-                    f"{source} {section}.{key}: found {value!r}, expected {kind}"
-                )
+            if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
+                raise CellConfigError(f"{source} {section}.{key}: found {value!r}, expected {kind}")
             return value
 
         def vec(section: str, key: str, n: int, default: Any = None) -> np.ndarray:
@@ -176,21 +174,37 @@ class CellConfig:
             if not isinstance(w, dict):
                 raise CellConfigError(f"{source} bin_walls[{k}]: expected a table")
             wd = {"w": w}
-            walls.append(Wall(str(w.get("name", f"wall {k}")), vec_of(wd, "w", "center", source),
-                              vec_of(wd, "w", "size", source)))
+            walls.append(
+                Wall(
+                    str(w.get("name", f"wall {k}")),
+                    vec_of(wd, "w", "center", source),
+                    vec_of(wd, "w", "size", source),
+                )
+            )
         z = d.get("zenoh", {})
-        zs = ZenohSettings(**{k: v for k, v in z.items() if k in ZenohSettings.__dataclass_fields__})
+        zs = ZenohSettings(
+            **{k: v for k, v in z.items() if k in ZenohSettings.__dataclass_fields__}
+        )
         if not isinstance(zs.lease_ms, int) or zs.lease_ms < 100:
-            raise CellConfigError(f"{source} zenoh.lease_ms: found {zs.lease_ms!r}, expected >= 100")
+            raise CellConfigError(
+                f"{source} zenoh.lease_ms: found {zs.lease_ms!r}, expected >= 100"
+            )
         cfg = cls(
-            name=name, urdf=urdf, srdf=srdf, package_dirs=tuple(pkgs),
+            name=name,
+            urdf=urdf,
+            srdf=srdf,
+            package_dirs=tuple(pkgs),
             flange_frame=get("robot", "flange_frame", str, "tool0"),
-            home_q=vec("robot", "home_q", 6), place_q=vec("robot", "place_q", 6),
+            home_q=vec("robot", "home_q", 6),
+            place_q=vec("robot", "place_q", 6),
             joint_speed=get("robot", "joint_speed", float, 1.0),
-            T_base_camera=from_rpy_deg(list(vec("camera", "translation", 3)),
-                                       list(vec("camera", "rpy_deg", 3))),
-            T_flange_tcp=from_rpy_deg(list(vec("gripper", "flange_to_tcp_translation", 3)),
-                                      list(vec("gripper", "flange_to_tcp_rpy_deg", 3, [0, 0, 0]))),
+            T_base_camera=from_rpy_deg(
+                list(vec("camera", "translation", 3)), list(vec("camera", "rpy_deg", 3))
+            ),
+            T_flange_tcp=from_rpy_deg(
+                list(vec("gripper", "flange_to_tcp_translation", 3)),
+                list(vec("gripper", "flange_to_tcp_rpy_deg", 3, [0, 0, 0])),
+            ),
             gripper=Gripper.load(grip_spec),
             body_size=vec("gripper", "body_size", 3, [0.09, 0.04, 0.1]),
             pregrasp_offset=get("motion", "pregrasp_offset", float, 0.08),
@@ -199,7 +213,8 @@ class CellConfig:
             ik_tolerance=get("motion", "ik_tolerance", float, 1e-4),
             ik_restarts=get("motion", "ik_restarts", int, 3),
             collision_margin=get("motion", "collision_margin", float, 0.005),
-            walls=tuple(walls), zenoh=zs,
+            walls=tuple(walls),
+            zenoh=zs,
             reply_margin_s=get("timeouts", "reply_margin_s", float, 2.0),
             valve_timeout_s=get("timeouts", "valve_s", float, 2.0),
             liveliness_wait_s=get("timeouts", "liveliness_wait_s", float, 5.0),

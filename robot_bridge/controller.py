@@ -39,10 +39,17 @@ class CommandServer:
     (the arm's stop); it returns None to queue the command as usual.
     """
 
-    def __init__(self, session: Any, key: str, kind: type[Message],
-                 execute: Callable[[Any], Ack], faults: Faults,
-                 urgent: Callable[[Any], Ack | None] | None = None,
-                 limits: dict[str, int] | None = None, record_size: int = 10000) -> None:
+    def __init__(
+        self,
+        session: Any,
+        key: str,
+        kind: type[Message],
+        execute: Callable[[Any], Ack],
+        faults: Faults,
+        urgent: Callable[[Any], Ack | None] | None = None,
+        limits: dict[str, int] | None = None,
+        record_size: int = 10000,
+    ) -> None:
         self.session = session
         self.kind = kind
         self.execute = execute

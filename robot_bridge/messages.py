@@ -47,8 +47,9 @@ def _finite(v: Any, where: str) -> float:
 
 def _text(v: Any, where: str, max_len: int = 200) -> str:
     if not isinstance(v, str) or not v or len(v) > max_len:
-        raise MessageError(f"{where}: found {v!r}, expected a non-empty string of at most "
-                           f"{max_len} characters")
+        raise MessageError(
+            f"{where}: found {v!r}, expected a non-empty string of at most {max_len} characters"
+        )
     return v
 
 
@@ -96,10 +97,16 @@ class ArmCommand(Message):
         dur = _finite(_req(d, "duration_s", (int, float), w), f"{w}.duration_s")
         if not (0 <= dur <= MAX_DURATION_S):
             raise MessageError(f"{w}.duration_s: found {dur}, expected 0 .. {MAX_DURATION_S} s")
-        return cls(_text(_req(d, "id", str, w), f"{w}.id"), _text(_req(d, "plan_id", str, w), f"{w}.plan_id"),
-                   _text(_req(d, "scene_id", str, w), f"{w}.scene_id"),
-                   _text(_req(d, "session", str, w), f"{w}.session"), step, qf, dur,
-                   _finite(d.get("ts", time.time()), f"{w}.ts"))
+        return cls(
+            _text(_req(d, "id", str, w), f"{w}.id"),
+            _text(_req(d, "plan_id", str, w), f"{w}.plan_id"),
+            _text(_req(d, "scene_id", str, w), f"{w}.scene_id"),
+            _text(_req(d, "session", str, w), f"{w}.session"),
+            step,
+            qf,
+            dur,
+            _finite(d.get("ts", time.time()), f"{w}.ts"),
+        )
 
 
 @dataclass(frozen=True)
@@ -122,14 +129,20 @@ class ValveCommand(Message):
         out = {}
         for k, v in cups.items():
             if not (isinstance(k, str) and k.isdigit() and int(k) < n_cups):
-                raise MessageError(f"{w}.cups: found cup {k!r}, expected a cup index 0..{n_cups - 1}")
+                raise MessageError(
+                    f"{w}.cups: found cup {k!r}, expected a cup index 0..{n_cups - 1}"
+                )
             if v not in ("on", "off"):
                 raise MessageError(f"{w}.cups[{k}]: found {v!r}, expected 'on' or 'off'")
             out[str(int(k))] = v
-        return cls(_text(_req(d, "id", str, w), f"{w}.id"), _text(_req(d, "plan_id", str, w), f"{w}.plan_id"),
-                   _text(_req(d, "scene_id", str, w), f"{w}.scene_id"),
-                   _text(_req(d, "session", str, w), f"{w}.session"), out,
-                   _finite(d.get("ts", time.time()), f"{w}.ts"))
+        return cls(
+            _text(_req(d, "id", str, w), f"{w}.id"),
+            _text(_req(d, "plan_id", str, w), f"{w}.plan_id"),
+            _text(_req(d, "scene_id", str, w), f"{w}.scene_id"),
+            _text(_req(d, "session", str, w), f"{w}.session"),
+            out,
+            _finite(d.get("ts", time.time()), f"{w}.ts"),
+        )
 
 
 @dataclass(frozen=True)
@@ -157,9 +170,15 @@ class Ack(Message):
         cid = d.get("id")
         if cid is not None and not isinstance(cid, str):
             raise MessageError(f"{w}.id: found {cid!r}, expected a string or null")
-        return cls(cid, bool(_req(d, "ok", bool, w)), status, str(d.get("reason", "")),
-                   dict(d.get("state", {})), bool(d.get("duplicate", False)),
-                   _finite(d.get("ts", time.time()), f"{w}.ts"))
+        return cls(
+            cid,
+            bool(_req(d, "ok", bool, w)),
+            status,
+            str(d.get("reason", "")),
+            dict(d.get("state", {})),
+            bool(d.get("duplicate", False)),
+            _finite(d.get("ts", time.time()), f"{w}.ts"),
+        )
 
 
 @dataclass(frozen=True)
@@ -176,8 +195,12 @@ class ArmState(Message):
     @classmethod
     def parse(cls, d: dict[str, Any]) -> ArmState:
         q = [_finite(v, "arm_state.q") for v in _req(d, "q", list, "arm_state")]
-        return cls(q, _req(d, "phase", str, "arm_state"), d.get("command_id"),
-                   _finite(d.get("ts", time.time()), "arm_state.ts"))
+        return cls(
+            q,
+            _req(d, "phase", str, "arm_state"),
+            d.get("command_id"),
+            _finite(d.get("ts", time.time()), "arm_state.ts"),
+        )
 
 
 @dataclass(frozen=True)
@@ -193,8 +216,9 @@ class ValveState(Message):
         cups = _req(d, "cups", dict, "valve_state")
         for k, c in cups.items():
             if not isinstance(c, dict) or not {"on", "vacuum_kpa", "part_present"} <= set(c):
-                raise MessageError(f"valve_state.cups[{k}]: found {c!r}, expected on, "
-                                   "vacuum_kpa, part_present")
+                raise MessageError(
+                    f"valve_state.cups[{k}]: found {c!r}, expected on, vacuum_kpa, part_present"
+                )
         return cls(cups, _finite(d.get("ts", time.time()), "valve_state.ts"))
 
 
@@ -210,8 +234,12 @@ class EStop(Message):
 
     @classmethod
     def parse(cls, d: dict[str, Any]) -> EStop:
-        return cls(bool(_req(d, "active", bool, "estop")), str(d.get("source", "?")),
-                   str(d.get("reason", "")), _finite(d.get("ts", time.time()), "estop.ts"))
+        return cls(
+            bool(_req(d, "active", bool, "estop")),
+            str(d.get("source", "?")),
+            str(d.get("reason", "")),
+            _finite(d.get("ts", time.time()), "estop.ts"),
+        )
 
 
 TYPES: dict[str, type[Message]] = {

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.fallback import TrajectoryCost
 from planner.result import Grasp
 from robot_bridge.cell_config import CellConfig
 from robot_bridge.transforms import make_T
@@ -78,8 +79,11 @@ class Reachability:
         # The gripper body: a box between the flange and the cups' plane.
         half = cell.T_flange_tcp[:3, 3] / 2
         body_placement = fr.placement * pin.SE3(np.eye(3), half)
-        body = self.collision.addGeometryObject(pin.GeometryObject(
-            "gripper", fr.parentJoint, flange, body_placement, coal.Box(*cell.body_size)))
+        body = self.collision.addGeometryObject(
+            pin.GeometryObject(
+                "gripper", fr.parentJoint, flange, body_placement, coal.Box(*cell.body_size)
+            )
+        )
         parent_of = {g: self.collision.geometryObjects[g].parentJoint for g in robot_geoms}
         wrist_joint = fr.parentJoint
         for g in robot_geoms:
@@ -88,8 +92,9 @@ class Reachability:
                 self.collision.addCollisionPair(pin.CollisionPair(g, body))
         self.wall_names = []
         for w in cell.walls:
-            gid = self.collision.addGeometryObject(pin.GeometryObject(
-                w.name, 0, 0, pin.SE3(np.eye(3), w.center), coal.Box(*w.size)))
+            gid = self.collision.addGeometryObject(
+                pin.GeometryObject(w.name, 0, 0, pin.SE3(np.eye(3), w.center), coal.Box(*w.size))
+            )
             self.wall_names.append(w.name)
             for g in [*robot_geoms, body]:
                 if parent_of.get(g, wrist_joint) >= 2:  # links that move over the tote
@@ -118,7 +123,7 @@ class Reachability:
         seeds = [np.asarray(q0, dtype=np.float64), self.cell.home_q.copy()]
         for _ in range(self.cell.ik_restarts):
             seeds.append(self.cell.home_q + self.rng.uniform(-1.0, 1.0, self.model.nq))
-        best_res, best_q, total = np.inf, None, 0
+        best_res, total = np.inf, 0
         damping = 1e-3
         for seed in seeds:
             q = np.clip(seed, self.lower, self.upper)
@@ -133,12 +138,17 @@ class Reachability:
                 dq = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(6), err)
                 q = np.clip(pin.integrate(self.model, q, dq), self.lower, self.upper)
             total += self.cell.ik_max_iterations
-            if res < best_res:
-                best_res, best_q = res, q
-        return PoseSolution(name, None, (
-            f"{name}: no inverse-kinematics solution (SE(3) error {best_res:.3g} after "
-            f"{total} iterations from {len(seeds)} seeds; out of reach or at a joint limit)"
-        ), total, best_res)
+            best_res = min(best_res, res)
+        return PoseSolution(
+            name,
+            None,
+            (
+                f"{name}: no inverse-kinematics solution (SE(3) error {best_res:.3g} after "
+                f"{total} iterations from {len(seeds)} seeds; out of reach or at a joint limit)"
+            ),
+            total,
+            best_res,
+        )
 
     def collision_reason(self, q: np.ndarray) -> str:
         """'' when free, else the first colliding pair by name."""
@@ -159,8 +169,10 @@ class Reachability:
         if bad.size == 0:
             return ""
         j = int(bad[0])
-        return (f"joint {self.model.names[j + 1]} at {q[j]:.3f} rad outside "
-                f"[{self.lower[j]:.3f}, {self.upper[j]:.3f}]")
+        return (
+            f"joint {self.model.names[j + 1]} at {q[j]:.3f} rad outside "
+            f"[{self.lower[j]:.3f}, {self.upper[j]:.3f}]"
+        )
 
     # -- grasps -----------------------------------------------------------------------------
     def grasp_poses(self, grasp: Grasp) -> dict[str, np.ndarray]:
@@ -174,7 +186,6 @@ class Reachability:
     def check(self, grasp: Grasp, q_start: np.ndarray | None = None) -> Reach:
         """Solve and check the three poses in order, each warm-started from the previous."""
         q_prev = self.cell.home_q if q_start is None else np.asarray(q_start, dtype=np.float64)
-        q0 = q_prev
         sols: list[PoseSolution] = []
         cost = 0.0
         for name, T in self.grasp_poses(grasp).items():
@@ -182,13 +193,15 @@ class Reachability:
             if sol.q is not None:
                 reason = self.limits_reason(sol.q) or self.collision_reason(sol.q)
                 if reason:
-                    sol = PoseSolution(name, None, f"{name}: {reason}", sol.iterations, sol.residual)
+                    sol = PoseSolution(
+                        name, None, f"{name}: {reason}", sol.iterations, sol.residual
+                    )
             sols.append(sol)
             if sol.q is None:
-                return Reach(False, *(s.q for s in self._pad(sols)), sol.reason, math.inf, tuple(sols))
+                q_pre, q_grasp, q_lift = (s.q for s in self._pad(sols))
+                return Reach(False, q_pre, q_grasp, q_lift, sol.reason, math.inf, tuple(sols))
             cost += float(np.abs(sol.q - q_prev).sum())
             q_prev = sol.q
-        del q0
         return Reach(True, sols[0].q, sols[1].q, sols[2].q, "", cost, tuple(sols))
 
     @staticmethod
@@ -196,7 +209,9 @@ class Reachability:
         return (sols + [PoseSolution("", None)] * 3)[:3]
 
     def filter(
-        self, grasps: list[Grasp] | tuple[Grasp, ...], q_start: np.ndarray | None = None,
+        self,
+        grasps: list[Grasp] | tuple[Grasp, ...],
+        q_start: np.ndarray | None = None,
         limit: int | None = None,
     ) -> list[tuple[Grasp, Reach]]:
         """Check ranked grasps in order; returns every (grasp, reach) checked, order kept.
@@ -211,7 +226,7 @@ class Reachability:
                 break
         return out
 
-    def joint_cost(self, q_start: np.ndarray | None = None):  # type: ignore[no-untyped-def]
+    def joint_cost(self, q_start: np.ndarray | None = None) -> TrajectoryCost:
         """A trajectory cost for the planner's single-cup fallback: joint-space distance from
         ``q_start`` to each candidate pose (inf when unreachable). Poses are camera frame."""
         q0 = self.cell.home_q if q_start is None else np.asarray(q_start, dtype=np.float64)

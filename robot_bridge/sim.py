@@ -43,10 +43,18 @@ class SimArm:
         self.session = open_session(cell.zenoh, "client")
         self.pub = self.session.declare_publisher(self.keys.arm_state)
         self.estop_sub = self.session.declare_subscriber(self.keys.estop, self._on_estop)
-        self.server = CommandServer(self.session, self.keys.arm_cmd, ArmCommand, self._execute,
-                                    self.faults, urgent=self._urgent)
+        self.server = CommandServer(
+            self.session,
+            self.keys.arm_cmd,
+            ArmCommand,
+            self._execute,
+            self.faults,
+            urgent=self._urgent,
+        )
         self.token = self.session.liveliness().declare_token(self.keys.alive("arm"))
-        self._ticker = threading.Thread(target=self._publish_loop, name="sim arm state", daemon=True)
+        self._ticker = threading.Thread(
+            target=self._publish_loop, name="sim arm state", daemon=True
+        )
         self._ticker.start()
 
     def _on_estop(self, sample: Any) -> None:
@@ -63,7 +71,9 @@ class SimArm:
             self._stop.set()
             return Ack(cmd.id, True, "done", "stopped", self.state_dict())
         if self.estopped:
-            return Ack(cmd.id, False, "rejected", "e-stop active: motion refused", self.state_dict())
+            return Ack(
+                cmd.id, False, "rejected", "e-stop active: motion refused", self.state_dict()
+            )
         return None
 
     def _execute(self, cmd: ArmCommand) -> Ack:
@@ -72,7 +82,9 @@ class SimArm:
         if bad:
             return Ack(cmd.id, False, "rejected", f"target {bad}", self.state_dict())
         if self.estopped:
-            return Ack(cmd.id, False, "rejected", "e-stop active: motion refused", self.state_dict())
+            return Ack(
+                cmd.id, False, "rejected", "e-stop active: motion refused", self.state_dict()
+            )
         self._stop.clear()
         start = self.q.copy()
         t0 = time.monotonic()
@@ -92,8 +104,13 @@ class SimArm:
             if self._stop.is_set():
                 with self._lock:
                     self.phase = "estop" if self.estopped else "stopped"
-                return Ack(cmd.id, False, "stopped", "halted by " + ("e-stop" if self.estopped else
-                                                                     "stop"), self.state_dict())
+                return Ack(
+                    cmd.id,
+                    False,
+                    "stopped",
+                    "halted by " + ("e-stop" if self.estopped else "stop"),
+                    self.state_dict(),
+                )
             if s >= 1.0:
                 break
             time.sleep(1.0 / STATE_HZ_MOVING)
@@ -108,7 +125,9 @@ class SimArm:
     def _publish_loop(self) -> None:
         while not self._closed.is_set():
             try:
-                self.pub.put(ArmState([float(v) for v in self.q], self.phase, self.command_id).to_json())
+                self.pub.put(
+                    ArmState([float(v) for v in self.q], self.phase, self.command_id).to_json()
+                )
             except Exception:
                 return
             self._closed.wait(1.0 / (STATE_HZ_MOVING if self.phase == "moving" else STATE_HZ_IDLE))
@@ -135,8 +154,14 @@ class SimValve:
     SEALED_KPA = -65.0
     OPEN_KPA = -8.0
 
-    def __init__(self, cell: CellConfig, reach: Reachability, scene: Scene,
-                 faults: Faults | None = None, contact_tol: float = 0.012) -> None:
+    def __init__(
+        self,
+        cell: CellConfig,
+        reach: Reachability,
+        scene: Scene,
+        faults: Faults | None = None,
+        contact_tol: float = 0.012,
+    ) -> None:
         self.cell = cell
         self.keys = Keys(cell.name)
         self.reach = reach
@@ -147,6 +172,7 @@ class SimValve:
         self.q = cell.home_q.copy()
         self.history: list[dict[str, str]] = []  # every applied cups map, for tests and replay
         self.contact_tol = contact_tol
+        self.settle_s = 0.05
         surface = scene.affordance > 0.05
         if "object_id" in scene.truth:
             surface = np.asarray(scene.truth["object_id"]) > 0
@@ -154,8 +180,9 @@ class SimValve:
         from planner.points import backproject
 
         rows, cols = np.nonzero(surface)
-        pts = backproject(rows.astype(float), cols.astype(float),
-                          scene.depth[rows, cols].astype(float), scene.K)
+        pts = backproject(
+            rows.astype(float), cols.astype(float), scene.depth[rows, cols].astype(float), scene.K
+        )
         self.tree = cKDTree(pts) if len(pts) else None
         self.T_camera_base = inverse(cell.T_base_camera)
         self._lock = threading.Lock()
@@ -164,8 +191,14 @@ class SimValve:
         self.pub = self.session.declare_publisher(self.keys.valve_state)
         self.arm_sub = self.session.declare_subscriber(self.keys.arm_state, self._on_arm)
         self.estop_sub = self.session.declare_subscriber(self.keys.estop, self._on_estop)
-        self.server = CommandServer(self.session, self.keys.valve_cmd, ValveCommand, self._execute,
-                                    self.faults, limits={"n_cups": self.n})
+        self.server = CommandServer(
+            self.session,
+            self.keys.valve_cmd,
+            ValveCommand,
+            self._execute,
+            self.faults,
+            limits={"n_cups": self.n},
+        )
         self.token = self.session.liveliness().declare_token(self.keys.alive("valve"))
         self._ticker = threading.Thread(target=self._publish_loop, name="sim valve", daemon=True)
         self._ticker.start()
@@ -202,8 +235,11 @@ class SimValve:
                     self.attached[i] = True
                 sealed = self.on[i] and self.attached[i] and self.faults.leak_cup != i
                 kpa = self.SEALED_KPA if sealed else (self.OPEN_KPA if self.on[i] else 0.0)
-                out[str(i)] = {"on": self.on[i], "vacuum_kpa": kpa,
-                               "part_present": bool(kpa <= self.cell.seal_threshold_kpa)}
+                out[str(i)] = {
+                    "on": self.on[i],
+                    "vacuum_kpa": kpa,
+                    "part_present": bool(kpa <= self.cell.seal_threshold_kpa),
+                }
             return out
 
     def _execute(self, cmd: ValveCommand) -> Ack:
@@ -216,7 +252,7 @@ class SimValve:
             if cmd.cups:
                 self.history.append(dict(cmd.cups))
         # Vacuum takes a moment to build.
-        time.sleep(0.05)
+        time.sleep(self.settle_s)
         return Ack(cmd.id, True, "done", "", {"cups": self.cups_state()})
 
     def _publish_loop(self) -> None:
@@ -243,8 +279,13 @@ class SimValve:
 class SimCell:
     """A Zenoh router plus the simulated arm and valve controllers (each its own session)."""
 
-    def __init__(self, cell: CellConfig, scene: Scene, arm_faults: Faults | None = None,
-                 valve_faults: Faults | None = None) -> None:
+    def __init__(
+        self,
+        cell: CellConfig,
+        scene: Scene,
+        arm_faults: Faults | None = None,
+        valve_faults: Faults | None = None,
+    ) -> None:
         self.cell = cell
         self.router = open_session(cell.zenoh, "router")
         self.reach = Reachability(cell)

@@ -1,0 +1,1 @@
+"""multicup operator console (viser): shows, asks, approves; owns no algorithm."""
