@@ -23,6 +23,9 @@ class CheckedCandidates:
         dropped_normal: candidates dropped because an active cup's normal was off by more than
             normal_tol.
         relaxed: candidates kept with some cups switched off (``relax`` mode).
+        passed: (C_in,) bool over the input candidates: which survived (the rest were dropped,
+            which the console draws in red).
+        cup_failed: (C_in, n) bool, the active cups that failed (no contact or normal off).
     """
 
     candidates: Candidates
@@ -30,6 +33,8 @@ class CheckedCandidates:
     dropped_no_contact: int
     dropped_normal: int
     relaxed: int
+    passed: np.ndarray
+    cup_failed: np.ndarray
 
 
 def cup_centers(
@@ -57,6 +62,7 @@ def check_normals(
     contact = np.full(active.shape, -1, dtype=np.int64)
     ok_cups = np.zeros(active.shape, dtype=bool)
     alive = np.ones(cands.count, dtype=bool)
+    checked = np.zeros(active.shape, dtype=bool)
     no_contact = np.zeros(cands.count, dtype=bool)
     cos_tol = math.cos(math.radians(normal_tol_deg)) - 1e-12
     # Cup by cup, querying only candidates still alive: in "remove" mode most candidates die
@@ -77,6 +83,7 @@ def check_normals(
         good = touching & (cos >= cos_tol)
         contact[rows, i] = np.where(touching, nearest, -1)
         ok_cups[rows, i] = good
+        checked[rows, i] = True
         if relax:
             still = ok_cups[:, : i + 1].sum(axis=1) + active[:, i + 1 :].sum(axis=1)
             dead = rows[still[rows] < min_cups]
@@ -84,6 +91,8 @@ def check_normals(
             dead = rows[~good]
         no_contact[rows[~touching]] = True
         alive[dead] = False
+    # Cups checked and found wanting; unchecked cups of a dropped candidate are not blamed.
+    failed = active & ~ok_cups & checked
     dropped_c = int(np.count_nonzero(~alive & no_contact))
     dropped_n = int(np.count_nonzero(~alive & ~no_contact))
     if relax:
@@ -92,6 +101,8 @@ def check_normals(
         relaxed = int(np.count_nonzero(keep & (new_mask != cands.mask)))
         kept = Candidates(cands.orientation[keep], cands.cell[keep], new_mask[keep])
         return CheckedCandidates(
-            kept, np.where(ok_cups, contact, -1)[keep], dropped_c, dropped_n, relaxed
+            kept, np.where(ok_cups, contact, -1)[keep], dropped_c, dropped_n, relaxed, keep, failed
         )
-    return CheckedCandidates(cands.take(alive), contact[alive], dropped_c, dropped_n, 0)
+    return CheckedCandidates(
+        cands.take(alive), contact[alive], dropped_c, dropped_n, 0, alive, failed
+    )

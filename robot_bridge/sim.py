@@ -173,6 +173,23 @@ class SimValve:
         self.history: list[dict[str, str]] = []  # every applied cups map, for tests and replay
         self.contact_tol = contact_tol
         self.settle_s = 0.05
+        self.tree: cKDTree | None = None
+        self.set_scene(scene)
+        self.T_camera_base = inverse(cell.T_base_camera)
+        self._lock = threading.Lock()
+        self._closed = threading.Event()
+        self.session = open_session(cell.zenoh, "client")
+        self.pub = self.session.declare_publisher(self.keys.valve_state)
+        self.arm_sub = self.session.declare_subscriber(self.keys.arm_state, self._on_arm)
+        self.estop_sub = self.session.declare_subscriber(self.keys.estop, self._on_estop)
+        self.server = CommandServer(self.session, self.keys.valve_cmd, ValveCommand, self._execute,
+                                    self.faults, limits={"n_cups": self.n})
+        self.token = self.session.liveliness().declare_token(self.keys.alive("valve"))
+        self._ticker = threading.Thread(target=self._publish_loop, name="sim valve", daemon=True)
+        self._ticker.start()
+
+    def set_scene(self, scene: Scene) -> None:
+        """What the cups can touch: object surfaces (ground truth where the scene has it)."""
         surface = scene.affordance > 0.05
         if "object_id" in scene.truth:
             surface = np.asarray(scene.truth["object_id"]) > 0
@@ -184,24 +201,6 @@ class SimValve:
             rows.astype(float), cols.astype(float), scene.depth[rows, cols].astype(float), scene.K
         )
         self.tree = cKDTree(pts) if len(pts) else None
-        self.T_camera_base = inverse(cell.T_base_camera)
-        self._lock = threading.Lock()
-        self._closed = threading.Event()
-        self.session = open_session(cell.zenoh, "client")
-        self.pub = self.session.declare_publisher(self.keys.valve_state)
-        self.arm_sub = self.session.declare_subscriber(self.keys.arm_state, self._on_arm)
-        self.estop_sub = self.session.declare_subscriber(self.keys.estop, self._on_estop)
-        self.server = CommandServer(
-            self.session,
-            self.keys.valve_cmd,
-            ValveCommand,
-            self._execute,
-            self.faults,
-            limits={"n_cups": self.n},
-        )
-        self.token = self.session.liveliness().declare_token(self.keys.alive("valve"))
-        self._ticker = threading.Thread(target=self._publish_loop, name="sim valve", daemon=True)
-        self._ticker.start()
 
     def _on_arm(self, sample: Any) -> None:
         try:

@@ -33,3 +33,12 @@ def test_relax_mode_switches_failing_cups_off() -> None:
     assert out.candidates.mask.tolist() == [0b011, 0b011]
     assert out.relaxed == 1 and out.dropped_no_contact == 1
     assert out.contact[1].tolist() == [0, 1, -1]
+
+
+def test_passed_and_failed_cups_are_reported() -> None:
+    cands, centers, approach, tree, normals = setup()
+    out = check_normals(cands, centers, approach, tree, normals, 0.005, 15.0, 2, relax=False)
+    assert out.passed.tolist() == [True, False, False]
+    # Candidate 1: cup 2 on the tilted point fails the normal; candidate 2: cup 0 has no contact.
+    assert out.cup_failed[1].tolist() == [False, False, True]
+    assert out.cup_failed[2].tolist() == [True, False, False]

@@ -1,0 +1,77 @@
+"""Text the console shows: the stage table, the ranked list and "why no multiple-cup grasp"."""
+
+from __future__ import annotations
+
+from planner import PlanResult
+from planner.config import PlannerConfig
+
+HINTS = {
+    "points": "lower the affordance threshold, or check the affordance map and the depth image",
+    "voxel grid": "enlarge the voxel size or lower min_points_per_voxel (few points per cell)",
+    "orientations": "the affordable surfaces are steeper than theta_max; raise theta_max",
+    "convolution": "no pose puts min_cups cups on occupied cells: the affordable regions are "
+    "smaller or further apart than the cup spacing",
+    "normal check": "kernel hits exist, but the surface under some cup is tilted more than "
+    "normal_tol from the approach (red in the 3D view); try the relax mode or a "
+    "larger normal_tol",
+}
+
+
+def stage_table(result: PlanResult) -> str:
+    rows = ["| stage | in | out | ms |", "| --- | ---: | ---: | ---: |"]
+    for s in result.trace:
+        rows.append(f"| {s.name} | {s.count_in:,} | {s.count_out:,} | {s.ms:.1f} |")
+    rows.append(f"| **total** | | | **{result.total_ms:.1f}** |")
+    return "\n".join(rows)
+
+
+def why_no_multi(result: PlanResult, config: PlannerConfig) -> str:
+    """Where the candidates ran out and what was dropped there; empty when there is a grasp."""
+    if result.kind == "multi":
+        return ""
+    names = [s.name for s in result.trace]
+    stage = next((s for s in result.trace if s.count_out == 0 and s.name in HINTS), None)
+    if stage is None and "normal check" in names:
+        stage = result.stage("normal check")
+    lines = ["**No multiple-cup grasp.**", "", result.reason or "", ""]
+    if stage is not None:
+        lines.append(
+            f"Candidates ran out at **{stage.name}** "
+            f"({stage.count_in:,} in, {stage.count_out:,} out)."
+        )
+        d = stage.detail
+        if stage.name == "normal check":
+            lines.append(
+                f"Dropped: {d.get('dropped_no_contact', 0):,} with a cup off the "
+                f"affordable surface, {d.get('dropped_normal', 0):,} with a normal more "
+                f"than {config.normal_tol_deg:g} deg off the approach."
+            )
+        lines.append(f"Try: {HINTS.get(stage.name, '')}.")
+    if result.kind == "single":
+        lines.append("")
+        lines.append("Falling back to a **single cup** on the highest-affordance point.")
+    return "\n".join(lines)
+
+
+def ranked_table(
+    result: PlanResult, selected: int, limit: int = 10, reach_notes: dict[int, str] | None = None
+) -> str:
+    if result.ranked is None or result.ranked.count == 0:
+        return "_no grasps_"
+    rk = result.ranked
+    rows = [
+        "| # | kind | n_obj | J | J_d | J_v | J_o | cups | reach |",
+        "| ---: | --- | ---: | ---: | ---: | ---: | ---: | --- | --- |",
+    ]
+    first = max(0, min(selected - limit // 2, rk.count - limit))
+    for i in range(first, min(rk.count, first + limit)):
+        s = rk.scores[i]
+        cups = ",".join(str(c) for c in range(rk.active.shape[1]) if rk.active[i, c])
+        num = f"**{i + 1}**" if i == selected else str(i + 1)
+        note = (reach_notes or {}).get(i, "")
+        rows.append(
+            f"| {num} | {rk.kind} | {int(rk.n_objects[i])} | {s.sum():.3f} | "
+            f"{s[0]:.3f} | {s[1]:.3f} | {s[2]:.3f} | {cups} | {note} |"
+        )
+    rows.append(f"\n{rk.count:,} grasps in all")
+    return "\n".join(rows)

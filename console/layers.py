@@ -1,0 +1,376 @@
+"""The 3D layers: what the planner saw and decided, drawn in viser in the robot base frame.
+
+The planner works in the camera frame; everything here is mapped by the cell's camera-to-base
+transform so that the tote, the arm and the grasps share one z-up world.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from planner import Gripper, PlanResult, Scene
+from planner.points import point_map
+from robot_bridge.cell_config import CellConfig
+
+LAYERS = ("points", "voxels", "kernel hits", "dropped", "candidates", "selected", "arm", "bin")
+ON = (40, 200, 90)
+OFF = (150, 150, 150)
+FAILED = (230, 40, 40)
+
+
+def wxyz(rotation: np.ndarray) -> np.ndarray:
+    x, y, z, w = Rotation.from_matrix(rotation).as_quat()
+    return np.array([w, x, y, z])
+
+
+def affordance_colors(a: np.ndarray) -> np.ndarray:
+    """Affordance in [0, 1] -> (N, 3) uint8: dark blue (0) through cyan and yellow to red (1)."""
+    stops = np.array([[30, 40, 110], [40, 170, 220], [250, 220, 60], [220, 40, 30]], float)
+    t = np.clip(a, 0, 1) * (len(stops) - 1)
+    i = np.minimum(t.astype(int), len(stops) - 2)
+    f = (t - i)[:, None]
+    return ((1 - f) * stops[i] + f * stops[i + 1]).astype(np.uint8)
+
+
+def circle_segments(
+    centers: np.ndarray, normals: np.ndarray, radius: float, n: int = 20
+) -> np.ndarray:
+    """Cup rims: (k, 3) centres and (k, 3) axes -> (k * n, 2, 3) line segments."""
+    out = []
+    ang = np.linspace(0, 2 * np.pi, n + 1)
+    for c, a in zip(centers, normals, strict=True):
+        a = a / np.linalg.norm(a)
+        u = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
+        u /= np.linalg.norm(u)
+        v = np.cross(a, u)
+        pts = c + radius * (np.cos(ang)[:, None] * u + np.sin(ang)[:, None] * v)
+        out.append(np.stack([pts[:-1], pts[1:]], axis=1))
+    return np.concatenate(out) if out else np.zeros((0, 2, 3))
+
+
+class Layers:
+    """Draws and toggles the layers; ``api`` is a viser SceneApi."""
+
+    def __init__(self, api: Any, cell: CellConfig, on_pick: Callable[[int], None] | None = None):
+        self.api = api
+        self.cell = cell
+        self.T = cell.T_base_camera
+        self.on_pick = on_pick
+        self.visible = dict.fromkeys(LAYERS, True)
+        self.visible["dropped"] = False
+        self.handles: dict[str, list[Any]] = {k: [] for k in LAYERS}
+        self.arm_links: list[tuple[int, Any]] = []
+        self.max_candidates = 20
+        self._arm_model: Any = None
+
+    # -- helpers --------------------------------------------------------------------------
+    def to_base(self, p: np.ndarray) -> np.ndarray:
+        return p @ self.T[:3, :3].T + self.T[:3, 3]
+
+    def _clear(self, layer: str) -> None:
+        for h in self.handles[layer]:
+            try:
+                h.remove()
+            except Exception:
+                pass
+        self.handles[layer] = []
+
+    def _add(self, layer: str, handle: Any) -> None:
+        handle.visible = self.visible[layer]
+        self.handles[layer].append(handle)
+
+    def set_visible(self, layer: str, on: bool) -> None:
+        self.visible[layer] = on
+        for h in self.handles[layer]:
+            h.visible = on
+        if layer == "arm":
+            for _, h in self.arm_links:
+                h.visible = on
+
+    # -- static: tote and camera ----------------------------------------------------------
+    def draw_cell(self) -> None:
+        self._clear("bin")
+        for k, w in enumerate(self.cell.walls):
+            self._add(
+                "bin",
+                self.api.add_box(
+                    f"/bin/wall{k}",
+                    color=(120, 110, 100),
+                    dimensions=tuple(w.size),
+                    position=tuple(w.center),
+                    opacity=0.5,
+                ),
+            )
+        self._add(
+            "bin",
+            self.api.add_camera_frustum(
+                "/bin/camera",
+                fov=np.radians(50),
+                aspect=4 / 3,
+                scale=0.08,
+                color=(30, 30, 30),
+                wxyz=wxyz(self.T[:3, :3]),
+                position=self.T[:3, 3],
+            ),
+        )
+        self._add("bin", self.api.add_frame("/bin/base", axes_length=0.15, axes_radius=0.004))
+
+    # -- the plan -------------------------------------------------------------------------
+    def draw_scene(self, scene: Scene, stride: int = 3) -> None:
+        self._clear("points")
+        d = scene.depth[::stride, ::stride]
+        K = scene.K.copy()
+        K[:2] /= stride
+        p = point_map(d, K)
+        valid = d > 0
+        pts = self.to_base(p[valid])
+        aff = scene.affordance[::stride, ::stride][valid]
+        cols = affordance_colors(aff)
+        # Where there is no affordance, show the camera colour (dimmed), or light grey.
+        low = aff < 0.05
+        if scene.color is not None:
+            cols[low] = (scene.color[::stride, ::stride][valid][low] * 0.6).astype(np.uint8)
+        else:
+            cols[low] = (185, 185, 185)
+        self._add(
+            "points",
+            self.api.add_point_cloud(
+                "/points", pts.astype(np.float32), cols, point_size=0.003 * stride / 2
+            ),
+        )
+
+    def draw_plan(
+        self, result: PlanResult, gripper: Gripper, hits_orientation: int | None = None
+    ) -> None:
+        art = result.artifacts
+        for layer in ("voxels", "kernel hits", "dropped", "candidates"):
+            self._clear(layer)
+        grid = art.grid
+        if grid is not None and grid.n_occupied:
+            size = grid.voxel_size
+            box_v, box_f = _unit_box()
+            centers = self.to_base(grid.centers(grid.occupied))
+            q = np.tile(wxyz(self.T[:3, :3]), (len(centers), 1))
+            self._add(
+                "voxels",
+                self.api.add_batched_meshes_simple(
+                    "/voxels",
+                    box_v * size * 0.92,
+                    box_f,
+                    batched_wxyzs=q,
+                    batched_positions=centers,
+                    batched_colors=(90, 160, 255),
+                    opacity=0.35,
+                ),
+            )
+        cands = art.candidates
+        if cands is not None and cands.count:
+            sel = (
+                np.ones(cands.count, bool)
+                if hits_orientation is None
+                else (cands.orientation == hits_orientation)
+            )
+            counts = np.bitwise_count(cands.mask[sel])
+            pos = self.to_base(grid.centers(cands.cell[sel]))
+            if len(pos):
+                cols = np.array(
+                    [[250, 220, 60], [250, 140, 40], [230, 60, 60], [160, 40, 160]], np.uint8
+                )[np.clip(counts - 2, 0, 3)]
+                self._add(
+                    "kernel hits",
+                    self.api.add_point_cloud(
+                        "/kernel_hits",
+                        pos.astype(np.float32),
+                        cols,
+                        point_size=grid.voxel_size * 0.5,
+                    ),
+                )
+            checked = art.checked
+            if checked is not None:
+                bad = ~checked.passed
+                if bad.any():
+                    dropped = self.to_base(grid.centers(cands.cell[bad]))
+                    self._add(
+                        "dropped",
+                        self.api.add_point_cloud(
+                            "/dropped",
+                            dropped.astype(np.float32),
+                            FAILED,
+                            point_size=grid.voxel_size * 0.5,
+                        ),
+                    )
+        self.draw_candidates(result, gripper)
+
+    def draw_candidates(self, result: PlanResult, gripper: Gripper) -> None:
+        self._clear("candidates")
+        rk = result.ranked
+        if rk is None or rk.count == 0:
+            return
+        n = min(self.max_candidates, rk.count)
+        tcp = self.to_base(rk.positions[:n])
+        cups = self.to_base(rk.cup_centers[:n].reshape(-1, 3)).reshape(n, -1, 3)
+        axes = (self.T[:3, :3] @ rk.rotations[:n, :, 2].T).T
+        segs, cols = [], []
+        for k in range(n):
+            for i in range(cups.shape[1]):
+                segs.append([tcp[k], cups[k, i]])
+                cols.append(ON if rk.active[k, i] else OFF)
+        rims = circle_segments(
+            cups.reshape(-1, 3), np.repeat(axes, cups.shape[1], 0), gripper.cup_radius, 12
+        )
+        rim_cols = np.repeat([ON if a else OFF for a in rk.active[:n].reshape(-1)], 12, axis=0)
+        all_segs = np.concatenate([np.array(segs), rims]).astype(np.float32)
+        all_cols = np.concatenate([np.array(cols), rim_cols]).astype(np.uint8)
+        self._add(
+            "candidates",
+            self.api.add_line_segments(
+                "/candidates/outlines",
+                all_segs,
+                np.repeat(all_cols[:, None], 2, axis=1),
+                thickness=2.0,
+                thickness_units="screen",
+            ),
+        )
+        ico_v, ico_f = _icosphere()
+        handle = self.api.add_batched_meshes_simple(
+            "/candidates/tcp",
+            ico_v * 0.006,
+            ico_f,
+            batched_wxyzs=np.tile([1.0, 0, 0, 0], (n, 1)),
+            batched_positions=tcp,
+            batched_colors=(255, 255, 255),
+        )
+        if self.on_pick is not None:
+            pick = self.on_pick
+
+            @handle.on_click
+            def _(event: Any) -> None:
+                idx = getattr(event, "instance_index", None)
+                if idx is not None:
+                    pick(int(idx))
+
+        self._add("candidates", handle)
+
+    def draw_selected(self, result: PlanResult, gripper: Gripper, index: int) -> None:
+        self._clear("selected")
+        rk = result.ranked
+        if rk is None or not (0 <= index < rk.count):
+            return
+        g = rk.grasp(index, gripper.valve_channels)
+        tcp = self.to_base(g.position[None])[0]
+        a = self.T[:3, :3] @ g.approach
+        cups = self.to_base(g.cup_centers)
+        self._add(
+            "selected",
+            self.api.add_line_segments(
+                "/selected/approach",
+                np.array([[tcp - 0.12 * a, tcp]], np.float32),
+                np.array([[[255, 80, 200], [255, 80, 200]]], np.uint8),
+                thickness=5.0,
+                thickness_units="screen",
+            ),
+        )
+        rims = circle_segments(cups, np.repeat(a[None], len(cups), 0), gripper.cup_radius, 24)
+        rc = np.repeat([ON if on else OFF for on in g.active], 24, axis=0).astype(np.uint8)
+        self._add(
+            "selected",
+            self.api.add_line_segments(
+                "/selected/cups",
+                rims.astype(np.float32),
+                np.repeat(rc[:, None], 2, axis=1),
+                thickness=4.0,
+                thickness_units="screen",
+            ),
+        )
+        for i, c in enumerate(cups):
+            state = "ON" if g.active[i] else "off"
+            self._add(
+                "selected",
+                self.api.add_label(
+                    f"/selected/label{i}",
+                    f"cup {i} · valve {g.valve_channels[i]} · {state}",
+                    position=tuple(c - 0.03 * a),
+                ),
+            )
+
+    # -- the arm --------------------------------------------------------------------------
+    def draw_arm(self, q: np.ndarray) -> None:
+        """The UR5 collision meshes at joints ``q`` (Pinocchio forward kinematics)."""
+        import pinocchio as pin
+
+        if self._arm_model is None:
+            import trimesh
+
+            model, geom = pin.buildModelsFromUrdf(
+                str(self.cell.urdf),
+                package_dirs=[str(p) for p in self.cell.package_dirs],
+                geometry_types=pin.GeometryType.COLLISION,
+            )[:2]
+            self._arm_model = (model, model.createData(), geom, pin.GeometryData(geom))
+            for k, go in enumerate(geom.geometryObjects):
+                mesh: Any = _geometry_mesh(go)
+                if mesh is None:
+                    continue
+                mesh.visual.face_colors = (200, 205, 215, 255)
+                h = self.api.add_mesh_trimesh(f"/arm/link{k}", mesh)
+                h.visible = self.visible["arm"]
+                self.arm_links.append((k, h))
+        model, data, geom, gdata = self._arm_model
+        pin.updateGeometryPlacements(model, data, geom, gdata, np.asarray(q, float))
+        for k, h in self.arm_links:
+            M = gdata.oMg[k]
+            h.position = M.translation
+            h.wxyz = wxyz(M.rotation)
+
+
+def _geometry_mesh(go: Any) -> Any:
+    """A trimesh for a Pinocchio geometry object: its mesh file, or its coal primitive."""
+    import trimesh
+
+    if Path(go.meshPath).is_file():
+        return trimesh.load(go.meshPath, force="mesh")
+    geom = go.geometry
+    kind = type(geom).__name__
+    if kind == "Box":
+        return trimesh.creation.box(extents=2 * np.asarray(geom.halfSide))
+    if kind == "Cylinder":
+        return trimesh.creation.cylinder(radius=geom.radius, height=2 * geom.halfLength)
+    if kind == "Sphere":
+        return trimesh.creation.icosphere(radius=geom.radius)
+    return None
+
+
+def _unit_box() -> tuple[np.ndarray, np.ndarray]:
+    v = np.array(
+        [[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)], np.float32
+    )
+    f = np.array(
+        [
+            [0, 1, 3],
+            [0, 3, 2],
+            [4, 6, 7],
+            [4, 7, 5],
+            [0, 4, 5],
+            [0, 5, 1],
+            [2, 3, 7],
+            [2, 7, 6],
+            [0, 2, 6],
+            [0, 6, 4],
+            [1, 5, 7],
+            [1, 7, 3],
+        ],
+        np.uint32,
+    )
+    return v, f
+
+
+def _icosphere() -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=1)
+    return s.vertices.astype(np.float32), s.faces.astype(np.uint32)
