@@ -5,9 +5,10 @@ setup:
 	@bash scripts/setup.sh
 
 run: setup
-	.venv/bin/multicup plan --scene builtin:bin
+	.venv/bin/multicup console --scene builtin:bin
 
-test: setup
+test:
+	@MULTICUP_BROWSER=1 bash scripts/setup.sh
 	.venv/bin/ruff check .
 	.venv/bin/ruff format --check .
 	.venv/bin/mypy

@@ -256,8 +256,8 @@ class ConsoleApp:
         self._refresh_status()
 
     def _on_connect(self, client: Any) -> None:
-        client.camera.position = (1.25, -0.75, 0.85)
-        client.camera.look_at = (0.5, 0.0, 0.12)
+        client.camera.position = (0.95, -0.5, 0.75)
+        client.camera.look_at = (0.5, 0.0, 0.1)
         self._refresh_status()
 
     def _on_disconnect(self, client: Any) -> None:

@@ -304,8 +304,6 @@ class Layers:
         import pinocchio as pin
 
         if self._arm_model is None:
-            import trimesh
-
             model, geom = pin.buildModelsFromUrdf(
                 str(self.cell.urdf),
                 package_dirs=[str(p) for p in self.cell.package_dirs],

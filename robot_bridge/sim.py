@@ -62,9 +62,13 @@ class SimArm:
             e = decode(sample.payload.to_bytes(), EStop)
         except Exception:
             return
-        self.estopped = e.active
-        if e.active:
-            self._stop.set()
+        with self._lock:
+            self.estopped = e.active
+            if e.active:
+                self._stop.set()
+                self.phase = "estop"
+            elif self.phase == "estop":
+                self.phase = "idle"
 
     def _urgent(self, cmd: ArmCommand) -> Ack | None:
         if cmd.step == "stop":
@@ -96,21 +100,20 @@ class SimArm:
             s = min((time.monotonic() - t0) / dur, 1.0)
             blend = 0.5 - 0.5 * math.cos(math.pi * s)
             with self._lock:
-                self.q = start + (target - start) * blend
+                # Checked under the lock the e-stop handler takes: once it has run, q is frozen.
+                halted = self._stop.is_set()
+                if halted:
+                    if self.phase != "estop":
+                        self.phase = "estop" if self.estopped else "stopped"
+                else:
+                    self.q = start + (target - start) * blend
+            if halted:
+                why = "e-stop" if self.estopped else "stop"
+                return Ack(cmd.id, False, "stopped", f"halted by {why}", self.state_dict())
             if die_at is not None and time.monotonic() - t0 >= die_at:
                 self.faults.die_after_s = None
                 self.die()
                 return Ack(cmd.id, False, "failed", "controller died")
-            if self._stop.is_set():
-                with self._lock:
-                    self.phase = "estop" if self.estopped else "stopped"
-                return Ack(
-                    cmd.id,
-                    False,
-                    "stopped",
-                    "halted by " + ("e-stop" if self.estopped else "stop"),
-                    self.state_dict(),
-                )
             if s >= 1.0:
                 break
             time.sleep(1.0 / STATE_HZ_MOVING)
@@ -182,8 +185,14 @@ class SimValve:
         self.pub = self.session.declare_publisher(self.keys.valve_state)
         self.arm_sub = self.session.declare_subscriber(self.keys.arm_state, self._on_arm)
         self.estop_sub = self.session.declare_subscriber(self.keys.estop, self._on_estop)
-        self.server = CommandServer(self.session, self.keys.valve_cmd, ValveCommand, self._execute,
-                                    self.faults, limits={"n_cups": self.n})
+        self.server = CommandServer(
+            self.session,
+            self.keys.valve_cmd,
+            ValveCommand,
+            self._execute,
+            self.faults,
+            limits={"n_cups": self.n},
+        )
         self.token = self.session.liveliness().declare_token(self.keys.alive("valve"))
         self._ticker = threading.Thread(target=self._publish_loop, name="sim valve", daemon=True)
         self._ticker.start()

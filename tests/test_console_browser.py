@@ -1,0 +1,184 @@
+"""The console end to end in a real headless Chromium (Debian's, driven by Playwright)."""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from bridge_helpers import fast_cell, free_port
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--use-gl=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+]
+SHOTS = (
+    Path(os.environ.get("MULTICUP_SCREENSHOTS", ""))
+    if os.environ.get("MULTICUP_SCREENSHOTS")
+    else None
+)
+
+
+def wait_for(cond: Any, timeout: float = 30.0, step: float = 0.1) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(step)
+    return False
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
+    from console.app import ConsoleApp
+
+    a = ConsoleApp(
+        "builtin:two_boxes",
+        fast_cell(),
+        port=free_port(),
+        audit_path=Path(tmp_path_factory.mktemp("audit")) / "audit.db",
+    )
+    assert wait_for(lambda: a.view is not None)
+    yield a
+    a.close()
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    from playwright.sync_api import sync_playwright
+
+    assert Path(CHROMIUM).exists(), "Debian chromium is expected at /usr/bin/chromium"
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield b
+        b.close()
+
+
+def open_page(browser: Any, app: Any) -> Any:
+    page = browser.new_context(viewport={"width": 1280, "height": 800}).new_page()
+    page.goto(f"http://127.0.0.1:{app.server.get_port()}")
+    page.wait_for_selector("canvas", timeout=60000)
+    page.get_by_role("button", name="Approve", exact=True).wait_for(timeout=60000)
+    return page
+
+
+def red_pixels(page: Any) -> int:
+    """Pixels of the affordance colour for 1.0 (the boxes' tops) in the 3D canvas."""
+    from io import BytesIO
+
+    from PIL import Image
+
+    img = np.asarray(Image.open(BytesIO(page.locator("canvas").first.screenshot())).convert("RGB"))
+    # Left of the GUI panel (which floats over the canvas), above the axes gizmo in the corner.
+    img = img[: img.shape[0] - 100, : int(img.shape[1] * 0.6)]
+    r, g, b = img[..., 0].astype(int), img[..., 1].astype(int), img[..., 2].astype(int)
+    return int(np.count_nonzero((r > 180) & (r < 245) & (g > 15) & (g < 75) & (b < 60)))
+
+
+def test_page_loads_and_the_canvas_renders_the_layers(browser: Any, app: Any) -> None:
+    page = open_page(browser, app)
+    assert page.get_by_text("multi-cup").first.is_visible()
+    if SHOTS:
+        SHOTS.mkdir(parents=True, exist_ok=True)
+        time.sleep(5)
+        page.screenshot(path=str(SHOTS / "console-operate.png"))
+    # The tote's base frame has a red axis too: hide that layer so red means affordance.
+    page.get_by_role("tab", name="Layers").click()
+    page.get_by_text("bin", exact=True).click()
+    assert wait_for(lambda: app.layers.visible["bin"] is False)
+    assert wait_for(lambda: red_pixels(page) > 150, timeout=60, step=1.0)
+    shown = red_pixels(page)
+    # Turning the point-cloud layer off removes its pixels from the canvas, and back on.
+    page.get_by_text("points", exact=True).click()
+    assert wait_for(lambda: app.layers.visible["points"] is False)
+    assert wait_for(lambda: red_pixels(page) < shown / 10, timeout=60, step=1.0)
+    page.get_by_text("points", exact=True).click()
+    assert wait_for(lambda: red_pixels(page) > shown / 2, timeout=60, step=1.0)
+    page.get_by_text("bin", exact=True).click()
+    page.get_by_role("tab", name="Operate").click()
+    page.close()
+
+
+def test_second_browser_cannot_approve_while_the_first_holds_control(
+    browser: Any, app: Any
+) -> None:
+    first = open_page(browser, app)
+    second = open_page(browser, app)
+    first.get_by_role("button", name="Take control", exact=True).click()
+    assert wait_for(lambda: app.arbiter.state.holder is not None)
+    holder = app.arbiter.state.holder
+    second.get_by_role("button", name="Approve", exact=True).click()
+    second.get_by_text("holds control").first.wait_for(timeout=20000)
+    assert app.sim.valve.history == [] and app.arbiter.state.holder == holder
+    # Asking for control queues the request and tells the holder.
+    second.get_by_role("button", name="Take control", exact=True).click()
+    assert wait_for(lambda: len(app.arbiter.state.waiting) == 1)
+    first.get_by_text("asks for control").first.wait_for(timeout=20000)
+    first.get_by_role("button", name="Release control", exact=True).click()
+    assert wait_for(lambda: app.arbiter.state.holder not in (None, holder))
+    second.get_by_role("button", name="Release control", exact=True).click()
+    assert wait_for(lambda: app.arbiter.state.holder is None)
+    first.close()
+    second.close()
+
+
+def test_approve_opens_exactly_the_active_cups(browser: Any, app: Any) -> None:
+    page = open_page(browser, app)
+    page.get_by_role("button", name="Take control", exact=True).click()
+    assert wait_for(lambda: app.arbiter.state.holder is not None)
+    grasp = app.view.result.ranked.grasp(app.view.selected, app.gripper.valve_channels)
+    expected = {str(i): ("on" if a else "off") for i, a in enumerate(grasp.active)}
+    page.get_by_role("button", name="Approve", exact=True).click()
+    assert wait_for(lambda: app.last_report is not None and not app._cycle_running(), timeout=60)
+    assert app.last_report.ok, app.last_report.reason
+    assert app.sim.valve.history[0] == expected
+    page.get_by_text("Pick done").first.wait_for(timeout=20000)
+    if SHOTS:
+        page.screenshot(path=str(SHOTS / "console-after-pick.png"))
+    page.get_by_role("button", name="Release control", exact=True).click()
+    page.close()
+
+
+def test_estop_halts_a_cycle(browser: Any, app: Any) -> None:
+    app.set_scene_source("builtin:large_box")
+    assert wait_for(
+        lambda: (
+            app.view.result.ranked is not None
+            and app.view.result.kind == "multi"
+            and app.scene.name == "large_box"
+        ),
+        timeout=30,
+    )
+    page = open_page(browser, app)
+    page.get_by_role("button", name="Take control", exact=True).click()
+    assert wait_for(lambda: app.arbiter.state.holder is not None)
+    app.last_report = None
+    # Slow moves for this pick, so that the e-stop lands mid-cycle.
+    from dataclasses import replace
+
+    fast = app.bridge.cell
+    app.bridge.cell = replace(fast, joint_speed=0.3)
+    page.get_by_role("button", name="Approve", exact=True).click()
+    assert wait_for(lambda: app.sim.arm.phase == "moving", timeout=30, step=0.01)
+    page.get_by_role("button", name="E-STOP", exact=True).click()
+    assert wait_for(lambda: app.last_report is not None, timeout=30)
+    assert not app.last_report.ok and "e-stop" in app.last_report.reason
+    assert wait_for(lambda: app.sim.arm.phase == "estop", timeout=10)
+    assert app.bridge.estopped
+    page.get_by_text("E-STOP ACTIVE").first.wait_for(timeout=20000)
+    app.bridge.cell = fast
+    page.get_by_role("button", name="Release e-stop", exact=True).click()
+    assert wait_for(lambda: not app.bridge.estopped)
+    page.close()
