@@ -329,6 +329,11 @@ class ConsoleApp:
         if job.scene is not getattr(self, "_drawn_scene", None):
             self.layers.draw_scene(job.scene)
             self._drawn_scene = job.scene
+        if result.kind != "multi" and not self.layers.visible["dropped"]:
+            # Show what the normal check dropped: the engineer's first question.
+            widget: Any = self.cb_layers["dropped"]
+            widget.value = True
+            self.layers.set_visible("dropped", True)
         self.layers.draw_plan(result, job.gripper, self._hits_orientation())
         self.md_why.content = why_no_multi(result, job.config) or (
             f"Multiple-cup grasp found: {result.ranked.count if result.ranked else 0} candidates."

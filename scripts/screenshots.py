@@ -1,0 +1,73 @@
+"""Make the README's console screenshots with Debian's headless Chromium.
+
+Run: ``.venv/bin/python scripts/screenshots.py [--out docs/screenshots]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "suction_fcn_demo"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--out", default="docs/screenshots")
+    args = ap.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    from playwright.sync_api import sync_playwright
+
+    from console.app import ConsoleApp
+    from robot_bridge.cell_config import CellConfig
+
+    flags = [
+        "--no-sandbox",
+        "--disable-gpu",
+        "--use-gl=swiftshader",
+        "--enable-unsafe-swiftshader",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+    ]
+    shots = [
+        ("builtin:bin", "console-bin.png", None),
+        (str(REAL), "console-real-scene.png", None),
+        ("builtin:sphere", "console-why-no-multi.png", "Why / trace"),
+    ]
+    with sync_playwright() as p, tempfile.TemporaryDirectory() as tmp:
+        browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=flags)
+        for source, name, tab in shots:
+            cell = CellConfig.load().with_zenoh(router_endpoint=f"tcp/127.0.0.1:{free_port()}")
+            app = ConsoleApp(source, cell, port=free_port(), audit_path=Path(tmp) / "a.db")
+            try:
+                while app.view is None:
+                    time.sleep(0.05)
+                page = browser.new_page(viewport={"width": 1400, "height": 860})
+                page.goto(f"http://127.0.0.1:{app.server.get_port()}")
+                page.wait_for_selector("canvas", timeout=60000)
+                if tab:
+                    page.get_by_role("tab", name=tab).click()
+                time.sleep(6)
+                page.screenshot(path=str(out / name))
+                print("wrote", out / name)
+                page.close()
+            finally:
+                app.close()
+        browser.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
