@@ -12,11 +12,13 @@ from planner.tomlio import read_toml
 
 Engine = Literal["sparse", "dense"]
 NormalMethod = Literal["image", "open3d"]
+PlanMode = Literal["hybrid", "single"]
 TcpDomain = Literal["padded", "same"]
 NormalCheckMode = Literal["remove", "relax"]
 ClusterMethod = Literal["image", "dbscan"]
 
 _CHOICES: dict[str, tuple[str, ...]] = {
+    "mode": get_args(PlanMode),
     "engine": get_args(Engine),
     "normals": get_args(NormalMethod),
     "tcp_domain": get_args(TcpDomain),
@@ -64,6 +66,8 @@ class PlannerConfig:
         nms_angle_deg: degrees; None means angle_step_deg.
         fallback_rotation_weight: metres of trajectory cost per radian of rotation.
         max_memory_bytes: the planner refuses work that would need more than this.
+        mode: "hybrid" (multiple cups first, single cup when none: the paper's planner) or
+            "single" (the single-cup planner only, for comparisons).
     """
 
     voxel_size: float = 0.005
@@ -94,6 +98,7 @@ class PlannerConfig:
     nms_angle_deg: float | None = None
     fallback_rotation_weight: float = 0.1
     max_memory_bytes: int = 2 * 1024**3
+    mode: PlanMode = "hybrid"
 
     def __post_init__(self) -> None:
         for f in fields(self):

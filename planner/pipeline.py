@@ -122,6 +122,34 @@ def plan(
             ),
         )
 
+    if cfg.mode == "single":
+        clusters = cluster_points(pts, scene.depth, cfg)
+        art["clusters"] = clusters
+        trace.append(
+            StageTrace(
+                "clustering",
+                pts.count,
+                clusters.count,
+                clock.lap(),
+                "points -> clusters",
+                {"method": cfg.clustering},
+            )
+        )
+        return _finish_single(
+            pts,
+            gripper,
+            cfg,
+            tcp_pose,
+            trajectory_cost,
+            clusters,
+            scene,
+            trace,
+            clock,
+            art,
+            finish,
+            "single-cup mode: multiple cups not tried",
+        )
+
     grid = voxelize(pts.points, cfg.voxel_size, cfg.min_points_per_voxel)
     art["grid"] = grid
     largest = int(np.bincount(grid.cell_of_point).max())
@@ -263,6 +291,37 @@ def plan(
         return finish(ranked, "")
 
     reason = _why_no_multi(trace, grid, orients, cands, checked, cfg, largest)
+    return _finish_single(
+        pts,
+        gripper,
+        cfg,
+        tcp_pose,
+        trajectory_cost,
+        clusters,
+        scene,
+        trace,
+        clock,
+        art,
+        finish,
+        reason,
+    )
+
+
+def _finish_single(
+    pts: AffordablePoints,
+    gripper: Gripper,
+    cfg: PlannerConfig,
+    tcp_pose: tuple[np.ndarray, np.ndarray] | None,
+    trajectory_cost: TrajectoryCost | None,
+    clusters: Clusters,
+    scene: Scene,
+    trace: list[StageTrace],
+    clock: _Clock,
+    art: dict[str, Any],
+    finish: Any,
+    reason: str,
+) -> PlanResult:
+    """The single-cup fallback (Stage 9) and its ranked list."""
     single = _fallback(pts, gripper, cfg, tcp_pose, trajectory_cost)
     art["single"] = single
     if single is None:
