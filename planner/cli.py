@@ -9,6 +9,7 @@ import argparse
 import json
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -118,6 +119,135 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print the full result as JSON")
     p.add_argument("--max-grasps", type=int, default=20, help="grasps listed in --json output")
     p.set_defaults(func=_cmd_plan)
+    sc = sub.add_parser("scenes", help="generate synthetic bins (MuJoCo + Open3D)")
+    scs = sc.add_subparsers(dest="scenes_command", required=True)
+    g = scs.add_parser("generate", help="settled bins of one object set, saved as .npz")
+    g.add_argument("--set", required=True, choices=["boxes", "fruits", "daily"])
+    g.add_argument("--count", type=int, default=10)
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--objects", type=int, default=None, help="objects per bin (default 8-13)")
+    g.add_argument("--width", type=int, default=640)
+    g.add_argument("--height", type=int, default=480)
+    g.add_argument("--out", required=True)
+    g.set_defaults(func=_cmd_generate)
+    e = sub.add_parser("eval", help="evaluate best grasps against ground truth")
+    e.add_argument("--scenes", required=True, help="folder of .npz bins, or a Suction FCN folder")
+    e.add_argument("--gripper", nargs="+", default=["two_cup"])
+    e.add_argument(
+        "--affordance",
+        choices=["truth", "analytic"],
+        default="truth",
+        help="the scenes' ground-truth map or the depth-only estimate",
+    )
+    e.add_argument("--config", help="planner config TOML file")
+    e.add_argument("--out", default="results/eval")
+    e.set_defaults(func=_cmd_eval)
+    x = sub.add_parser("experiment", help="simulated bin clearing, multiple vs single cup")
+    x.add_argument("--set", default="all", choices=["boxes", "fruits", "daily", "all"])
+    x.add_argument("--mode", default="both", choices=["multi", "single", "both"])
+    x.add_argument("--trials", type=int, default=5)
+    x.add_argument("--seed", type=int, default=1000)
+    x.add_argument("--objects", type=int, default=None, help="objects per bin (default 8-13)")
+    x.add_argument("--gripper", default="two_cup")
+    x.add_argument("--capacity-kg", type=float, default=0.5, help="load per cup")
+    x.add_argument("--motion-s", type=float, default=7.0, help="robot motion per attempt")
+    x.add_argument("--config", help="planner config TOML file")
+    x.add_argument("--out", default="results/experiment")
+    x.set_defaults(func=_cmd_experiment)
+
+
+def _cmd_generate(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from planner.scenes.bins import generate_bin
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for k in tqdm(range(args.count), desc=f"generate {args.set}", unit="bin"):
+        scene, _ = generate_bin(
+            args.set, args.seed + k, width=args.width, height=args.height, n_objects=args.objects
+        )
+        scene.save(out / f"{scene.name}.npz")
+    print(f"wrote {args.count} {args.set} bins to {out}")
+    return 0
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from planner.evaluation import evaluate_scenes, summarize, write_tables
+    from planner.io import load_suction_fcn
+
+    folder = Path(args.scenes)
+    config = load_config(args.config) if args.config else PlannerConfig()
+    if (folder / "test-results.h5").is_file():
+        scenes = [load_suction_fcn(folder)]
+    else:
+        files = sorted(folder.glob("*.npz"))
+        if not files:
+            raise InputFileError(
+                f"--scenes {str(folder)!r}: no .npz scenes and not a Suction "
+                "FCN folder; make some with 'multicup scenes generate'"
+            )
+        scenes = [Scene.load(f) for f in files]
+    summaries, cups = [], {}
+    for name in args.gripper:
+        gripper = Gripper.load(name)
+        use = scenes
+        if args.affordance == "analytic":
+            from planner.affordance import analytic_affordance
+
+            use = [
+                s.with_affordance(
+                    analytic_affordance(s.depth, s.K, gripper.cup_radius, mask=_object_mask(s))
+                )
+                for s in scenes
+            ]
+        sets = sorted({s.name.split("-")[0] for s in use})
+        for obj_set in sets:
+            group = [s for s in use if s.name.split("-")[0] == obj_set]
+            rows, cup_rows = evaluate_scenes(group, gripper, config, progress=True)
+            label = f"{obj_set} {gripper.name} {args.affordance}"
+            summaries.append(summarize(label, rows, cup_rows))
+            cups[label] = cup_rows
+    paths = write_tables(summaries, cups, Path(args.out))
+    print((Path(args.out) / "summary.md").read_text())
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+def _object_mask(scene: Scene) -> np.ndarray | None:
+    """Where the analytic estimate may score: the objects (as background subtraction gives)."""
+    ids = scene.truth.get("object_id")
+    return None if ids is None else np.asarray(ids) > 0
+
+
+def _cmd_experiment(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from planner.experiment import report, run_trial
+
+    gripper = Gripper.load(args.gripper)
+    config = load_config(args.config) if args.config else PlannerConfig()
+    modes = ["multi", "single"] if args.mode == "both" else [args.mode]
+    sets = ["boxes", "fruits", "daily"] if args.set == "all" else [args.set]
+    results = []
+    jobs = [(s, m, t) for s in sets for m in modes for t in range(args.trials)]
+    for s, m, t in tqdm(jobs, desc="experiment", unit="bin"):
+        results.append(
+            run_trial(
+                s,
+                m,
+                args.seed + t,
+                gripper,
+                config,
+                args.capacity_kg,
+                args.motion_s,
+                n_objects=args.objects,
+            )
+        )
+    paths = report(results, Path(args.out))
+    print((Path(args.out) / "summary.md").read_text())
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 0
 
 
 def build_parser(

@@ -165,6 +165,10 @@ class BinSim:
             self.data.qpos[adr : adr + 7] = [10.0 + 0.5 * k, 10.0, 0.5, 1, 0, 0, 0]
             self.data.qvel[vadr : vadr + 6] = 0
             self.model.body_gravcomp[k + 1] = 1.0
+            # Out of the bin it touches nothing, so parked objects cannot disturb the rest.
+            geoms = self.model.geom_bodyid == k + 1
+            self.model.geom_contype[geoms] = 0
+            self.model.geom_conaffinity[geoms] = 0
             self.present[k] = False
         self.settle(2.0)
 
