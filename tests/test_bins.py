@@ -60,8 +60,8 @@ def test_object_sets() -> None:
         sample_items("tools", 3, rng)
 
 
-def test_removing_objects_resettles(boxes) -> None:  # type: ignore[no-untyped-def]
-    scene, sim = generate_bin("boxes", 3, n_objects=5)
+def test_removing_objects_resettles() -> None:
+    _, sim = generate_bin("boxes", 3, n_objects=5)
     sim.remove([0, 1])
     after = render_bin(sim.items, sim.poses(), sim.present, sim.tote, np.random.default_rng(0))
     ids = set(np.unique(after.truth["object_id"]).tolist())
