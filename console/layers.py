@@ -195,6 +195,13 @@ class Layers:
                 bad = ~checked.passed
                 if bad.any():
                     dropped = self.to_base(grid.centers(cands.cell[bad]))
+                    # The failing cups themselves, where the normal check looked.
+                    rot = art.orientations.rotations[cands.orientation[bad]]
+                    cup_pos = np.einsum("cab,nb->cna", rot, gripper.cup_positions)
+                    cup_pos = cup_pos + grid.centers(cands.cell[bad])[:, None]
+                    failed = cup_pos[checked.cup_failed[bad]]
+                    if len(failed):
+                        dropped = np.concatenate([dropped, self.to_base(failed)])
                     self._add(
                         "dropped",
                         self.api.add_point_cloud(

@@ -92,7 +92,7 @@ def run_trial(
     cfg = config.with_(mode="hybrid" if mode == "multi" else "single")
     scene, sim = generate_bin(obj_set, seed, n_objects=n_objects, width=width, height=height)
     rng = np.random.default_rng(seed + 7919)
-    n = len(sim.items)
+    n = int(sim.present.sum())  # objects that stayed in the bin
     budget = int(np.ceil(budget_factor * n))
     attempts = picked = multi = successes = 0
     plan_s = 0.0

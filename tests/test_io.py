@@ -51,3 +51,17 @@ def test_missing_folder_and_files(tmp_path: Path, real_dir: Path) -> None:
         load_suction_fcn(partial)
     with pytest.raises(InputFileError, match="expected a Suction FCN folder"):
         load_scene(tmp_path / "nothing-here")
+
+
+def test_graspnet_style_png_in_millimetres(tmp_path: Path) -> None:
+    from PIL import Image
+
+    from planner.io import load_graspnet
+
+    mm = np.full((48, 64), 700, np.uint16)
+    mm[10:20, 10:20] = 650
+    Image.fromarray(mm).save(tmp_path / "d.png")
+    K = np.array([[500.0, 0, 32], [0, 500.0, 24], [0, 0, 1]])
+    s = load_graspnet(tmp_path / "d.png", K)
+    assert s.depth[0, 0] == pytest.approx(0.70) and s.depth[15, 15] == pytest.approx(0.65)
+    assert s.affordance.shape == (48, 64)  # the analytic estimate, for want of a map

@@ -105,9 +105,11 @@ def _mjcf(items: list[Item], tote: Tote) -> str:
             geom = f'type="mesh" mesh="m{k}"'
         else:
             geom = f'type="{it.geom}" size="{" ".join(f"{s:.5f}" for s in it.size)}"'
+        # Rolling friction (condim 6) so that fruit comes to rest instead of rolling forever.
         bodies.append(
-            f'<body name="o{k}" pos="0 0 {0.1 + 0.06 * k:.3f}"><freejoint/>'
-            f'<geom {geom} mass="{it.mass:.5f}" friction="0.8 0.01 0.001" '
+            f'<body name="o{k}" pos="0 0 {0.1 + 0.06 * k:.3f}">'
+            f'<joint type="free" damping="0.002"/>'
+            f'<geom {geom} mass="{it.mass:.5f}" condim="6" friction="0.8 0.01 0.003" '
             f'solref="0.004 1"/></body>'
         )
     walls = (
@@ -136,19 +138,41 @@ class BinSim:
         self.model = mujoco.MjModel.from_xml_string(_mjcf(items, tote))
         self.data = mujoco.MjData(self.model)
         self.present = np.ones(len(items), dtype=bool)
-        sx, sy = tote.size[0] / 2 - 0.04, tote.size[1] / 2 - 0.04
+        self._contype = self.model.geom_contype.copy()
+        self._conaffinity = self.model.geom_conaffinity.copy()
         for k in range(len(items)):
-            adr = self.model.jnt_qposadr[self.model.body_jntadr[k + 1]]
+            self._park(k)
+        # Pour the objects in one by one, each dropped just above the pile so far: no object
+        # starts inside another and none falls from high enough to bounce out.
+        for k in range(len(items)):
+            rb = float(self.model.geom_rbound[self.model.body_geomadr[k + 1]])
+            mx = max(tote.size[0] / 2 - min(rb, 0.06), 0.01)
+            my = max(tote.size[1] / 2 - min(rb, 0.06), 0.01)
+            top = 0.0
+            for j in range(k):
+                rj = float(self.model.geom_rbound[self.model.body_geomadr[j + 1]])
+                top = max(top, float(self.data.xpos[j + 1][2]) + rj)
             q = rng.normal(size=4)
-            self.data.qpos[adr : adr + 7] = [
-                rng.uniform(-sx, sx),
-                rng.uniform(-sy, sy),
-                0.08 + 0.07 * k,
-                *(q / np.linalg.norm(q)),
-            ]
+            self._place(
+                k,
+                [
+                    rng.uniform(-mx, mx),
+                    rng.uniform(-my, my),
+                    top + rb + 0.005,
+                    *(q / np.linalg.norm(q)),
+                ],
+            )
+            for _ in range(250):
+                self.mj.mj_step(self.model, self.data)
         self.settle()
+        # An object that bounced over a wall is not in the bin: take it away.
+        for k in range(len(items)):
+            x, y, z = self.data.xpos[k + 1]
+            if abs(x) > tote.size[0] / 2 or abs(y) > tote.size[1] / 2 or z < 0:
+                self._park(k)
+                self.present[k] = False
 
-    def settle(self, max_s: float = 4.0) -> float:
+    def settle(self, max_s: float = 5.0) -> float:
         """Step until everything rests (or ``max_s`` simulated seconds); returns seconds."""
         steps = int(max_s / self.model.opt.timestep)
         for i in range(steps):
@@ -157,18 +181,35 @@ class BinSim:
                 return i * self.model.opt.timestep
         return max_s
 
+    def _adr(self, k: int) -> tuple[int, int]:
+        jnt = self.model.body_jntadr[k + 1]
+        return int(self.model.jnt_qposadr[jnt]), int(self.model.jnt_dofadr[jnt])
+
+    def _park(self, k: int) -> None:
+        """Out of the bin, weightless and touching nothing."""
+        adr, vadr = self._adr(k)
+        self.data.qpos[adr : adr + 7] = [10.0 + 0.5 * k, 10.0, 0.5, 1, 0, 0, 0]
+        self.data.qvel[vadr : vadr + 6] = 0
+        self.model.body_gravcomp[k + 1] = 1.0
+        geoms = self.model.geom_bodyid == k + 1
+        self.model.geom_contype[geoms] = 0
+        self.model.geom_conaffinity[geoms] = 0
+        self.mj.mj_forward(self.model, self.data)
+
+    def _place(self, k: int, qpos: list[float]) -> None:
+        adr, vadr = self._adr(k)
+        self.data.qpos[adr : adr + 7] = qpos
+        self.data.qvel[vadr : vadr + 6] = 0
+        self.model.body_gravcomp[k + 1] = 0.0
+        geoms = self.model.geom_bodyid == k + 1
+        self.model.geom_contype[geoms] = self._contype[geoms]
+        self.model.geom_conaffinity[geoms] = self._conaffinity[geoms]
+        self.mj.mj_forward(self.model, self.data)
+
     def remove(self, indices: list[int]) -> None:
-        """Lift objects out: park them far away, frozen, and let the rest resettle."""
+        """Lift objects out (parked far away) and let the rest resettle."""
         for k in indices:
-            adr = self.model.jnt_qposadr[self.model.body_jntadr[k + 1]]
-            vadr = self.model.jnt_dofadr[self.model.body_jntadr[k + 1]]
-            self.data.qpos[adr : adr + 7] = [10.0 + 0.5 * k, 10.0, 0.5, 1, 0, 0, 0]
-            self.data.qvel[vadr : vadr + 6] = 0
-            self.model.body_gravcomp[k + 1] = 1.0
-            # Out of the bin it touches nothing, so parked objects cannot disturb the rest.
-            geoms = self.model.geom_bodyid == k + 1
-            self.model.geom_contype[geoms] = 0
-            self.model.geom_conaffinity[geoms] = 0
+            self._park(k)
             self.present[k] = False
         self.settle(2.0)
 
