@@ -11,7 +11,6 @@ Run: ``.venv/bin/python bench/bridge_bench.py [--n 300]``. Not part of the tests
 from __future__ import annotations
 
 import argparse
-import socket
 import statistics
 import sys
 import tempfile
@@ -27,12 +26,7 @@ from robot_bridge.bridge import Bridge
 from robot_bridge.cell_config import CellConfig
 from robot_bridge.messages import ValveCommand, new_id
 from robot_bridge.sim import SimCell
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from robot_bridge.zenoh_session import free_loopback_port
 
 
 def stats(label: str, ms: list[float]) -> None:
@@ -46,7 +40,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--n", type=int, default=300)
     args = ap.parse_args()
-    cell = CellConfig.load().with_zenoh(router_endpoint=f"tcp/127.0.0.1:{free_port()}")
+    cell = CellConfig.load().with_zenoh(router_endpoint=f"tcp/127.0.0.1:{free_loopback_port()}")
     scene = builtin_scene("bin")
     result = plan(scene, Gripper.load("two_cup"), PlannerConfig(nms=True))
     grasp = result.best

@@ -8,7 +8,6 @@ Run: ``.venv/bin/python bench/console_bench.py [--n 20] [--browser]``. Not part 
 from __future__ import annotations
 
 import argparse
-import socket
 import statistics
 import sys
 import tempfile
@@ -18,14 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from planner import PlannerConfig
+from robot_bridge.zenoh_session import free_loopback_port
 
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "suction_fcn_demo"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def main() -> int:
@@ -37,12 +31,12 @@ def main() -> int:
     from console.app import ConsoleApp
     from robot_bridge.cell_config import CellConfig
 
-    cell = CellConfig.load().with_zenoh(router_endpoint=f"tcp/127.0.0.1:{free_port()}")
+    cell = CellConfig.load().with_zenoh(router_endpoint=f"tcp/127.0.0.1:{free_loopback_port()}")
     with tempfile.TemporaryDirectory() as tmp:
         app = ConsoleApp(
             args.scene,
             cell,
-            port=free_port(),
+            port=free_loopback_port(),
             audit_path=Path(tmp) / "a.db",
             config=PlannerConfig(nms=True),
         )

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -24,7 +25,69 @@ STATE_HZ_MOVING = 50.0
 STATE_HZ_IDLE = 5.0
 
 
-class SimArm:
+class _SimController:
+    """What both simulated controllers share: their own client session, a state publisher,
+    the e-stop subscription, the command server, the liveliness token and a publishing loop.
+    Subclasses give ``state_json()`` and ``state_period()``."""
+
+    who = ""
+    state_key = ""
+
+    def _start(
+        self,
+        cell: CellConfig,
+        server: Callable[[Any], CommandServer],
+        extra_subscriptions: dict[str, Callable[[Any], None]] | None = None,
+    ) -> None:
+        self._closed = threading.Event()
+        self.session = open_session(cell.zenoh, "client")
+        self.pub = self.session.declare_publisher(self.state_key)
+        self.subs = [
+            self.session.declare_subscriber(k, cb)
+            for k, cb in {
+                Keys(cell.name).estop: self._on_estop,
+                **(extra_subscriptions or {}),
+            }.items()
+        ]
+        self.server = server(self.session)
+        self.token = self.session.liveliness().declare_token(Keys(cell.name).alive(self.who))
+        self._ticker = threading.Thread(
+            target=self._publish_loop, name=f"sim {self.who}", daemon=True
+        )
+        self._ticker.start()
+
+    def _on_estop(self, sample: Any) -> None:
+        raise NotImplementedError
+
+    def state_json(self) -> str:
+        raise NotImplementedError
+
+    def state_period(self) -> float:
+        raise NotImplementedError
+
+    def _publish_loop(self) -> None:
+        while not self._closed.is_set():
+            try:
+                self.pub.put(self.state_json())
+            except Exception:  # the session closed under us
+                return
+            self._closed.wait(self.state_period())
+
+    def die(self) -> None:
+        """Vanish as a crashed process would: no more replies, token and session gone."""
+        self._closed.set()
+        self.server.close()
+        try:
+            self.session.close()
+        except Exception:
+            pass
+
+    def close(self) -> None:
+        if not self._closed.is_set():
+            self.die()
+
+
+class SimArm(_SimController):
     """Interpolates joint motion in time (smooth cosine profile), publishes its state, stops at
     once on a stop command or an e-stop, and refuses targets outside its joint limits."""
 
@@ -38,24 +101,19 @@ class SimArm:
         self.command_id: str | None = None
         self.estopped = False
         self._stop = threading.Event()
-        self._closed = threading.Event()
         self._lock = threading.Lock()
-        self.session = open_session(cell.zenoh, "client")
-        self.pub = self.session.declare_publisher(self.keys.arm_state)
-        self.estop_sub = self.session.declare_subscriber(self.keys.estop, self._on_estop)
-        self.server = CommandServer(
-            self.session,
-            self.keys.arm_cmd,
-            ArmCommand,
-            self._execute,
-            self.faults,
-            urgent=self._urgent,
+        self.who, self.state_key = "arm", self.keys.arm_state
+        self._start(
+            cell,
+            lambda session: CommandServer(
+                session,
+                self.keys.arm_cmd,
+                ArmCommand,
+                self._execute,
+                self.faults,
+                urgent=self._urgent,
+            ),
         )
-        self.token = self.session.liveliness().declare_token(self.keys.alive("arm"))
-        self._ticker = threading.Thread(
-            target=self._publish_loop, name="sim arm state", daemon=True
-        )
-        self._ticker.start()
 
     def _on_estop(self, sample: Any) -> None:
         try:
@@ -125,31 +183,14 @@ class SimArm:
         with self._lock:
             return ArmState([float(v) for v in self.q], self.phase, self.command_id).to_dict()
 
-    def _publish_loop(self) -> None:
-        while not self._closed.is_set():
-            try:
-                self.pub.put(
-                    ArmState([float(v) for v in self.q], self.phase, self.command_id).to_json()
-                )
-            except Exception:
-                return
-            self._closed.wait(1.0 / (STATE_HZ_MOVING if self.phase == "moving" else STATE_HZ_IDLE))
+    def state_json(self) -> str:
+        return ArmState([float(v) for v in self.q], self.phase, self.command_id).to_json()
 
-    def die(self) -> None:
-        """Vanish as a crashed process would: no more replies, token and session gone."""
-        self._closed.set()
-        self.server.close()
-        try:
-            self.session.close()
-        except Exception:
-            pass
-
-    def close(self) -> None:
-        if not self._closed.is_set():
-            self.die()
+    def state_period(self) -> float:
+        return 1.0 / (STATE_HZ_MOVING if self.phase == "moving" else STATE_HZ_IDLE)
 
 
-class SimValve:
+class SimValve(_SimController):
     """Per-cup valves: vacuum builds on a cup that touches an object in the scene (a cup on
     nothing stays near ambient); once sealed, the part moves with the gripper until the cup is
     switched off. Cup positions come from the arm's published joint state."""
@@ -180,22 +221,19 @@ class SimValve:
         self.set_scene(scene)
         self.T_camera_base = inverse(cell.T_base_camera)
         self._lock = threading.Lock()
-        self._closed = threading.Event()
-        self.session = open_session(cell.zenoh, "client")
-        self.pub = self.session.declare_publisher(self.keys.valve_state)
-        self.arm_sub = self.session.declare_subscriber(self.keys.arm_state, self._on_arm)
-        self.estop_sub = self.session.declare_subscriber(self.keys.estop, self._on_estop)
-        self.server = CommandServer(
-            self.session,
-            self.keys.valve_cmd,
-            ValveCommand,
-            self._execute,
-            self.faults,
-            limits={"n_cups": self.n},
+        self.who, self.state_key = "valve", self.keys.valve_state
+        self._start(
+            cell,
+            lambda session: CommandServer(
+                session,
+                self.keys.valve_cmd,
+                ValveCommand,
+                self._execute,
+                self.faults,
+                limits={"n_cups": self.n},
+            ),
+            {self.keys.arm_state: self._on_arm},
         )
-        self.token = self.session.liveliness().declare_token(self.keys.alive("valve"))
-        self._ticker = threading.Thread(target=self._publish_loop, name="sim valve", daemon=True)
-        self._ticker.start()
 
     def set_scene(self, scene: Scene) -> None:
         """What the cups can touch: object surfaces (ground truth where the scene has it)."""
@@ -263,25 +301,11 @@ class SimValve:
         time.sleep(self.settle_s)
         return Ack(cmd.id, True, "done", "", {"cups": self.cups_state()})
 
-    def _publish_loop(self) -> None:
-        while not self._closed.is_set():
-            try:
-                self.pub.put(ValveState(self.cups_state()).to_json())
-            except Exception:
-                return
-            self._closed.wait(0.1)
+    def state_json(self) -> str:
+        return ValveState(self.cups_state()).to_json()
 
-    def die(self) -> None:
-        self._closed.set()
-        self.server.close()
-        try:
-            self.session.close()
-        except Exception:
-            pass
-
-    def close(self) -> None:
-        if not self._closed.is_set():
-            self.die()
+    def state_period(self) -> float:
+        return 0.1
 
 
 class SimCell:

@@ -58,3 +58,12 @@ def open_session(
             f"zenoh: cannot {what} {settings.router_endpoint} ({exc}); is the cell running "
             "(multicup sim-cell), are the endpoint and credentials right?"
         ) from exc
+
+
+def free_loopback_port() -> int:
+    """A TCP port free on 127.0.0.1 right now (for tests, benchmarks and demos)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])

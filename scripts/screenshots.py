@@ -6,19 +6,14 @@ Run: ``.venv/bin/python scripts/screenshots.py [--out docs/screenshots]``.
 from __future__ import annotations
 
 import argparse
-import socket
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from robot_bridge.zenoh_session import free_loopback_port
+
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "suction_fcn_demo"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def main() -> int:
@@ -30,27 +25,21 @@ def main() -> int:
     from playwright.sync_api import sync_playwright
 
     from console.app import ConsoleApp
+    from console.headless import CHROMIUM, FLAGS
     from robot_bridge.cell_config import CellConfig
 
-    flags = [
-        "--no-sandbox",
-        "--disable-gpu",
-        "--use-gl=swiftshader",
-        "--enable-unsafe-swiftshader",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-    ]
     shots = [
         ("builtin:bin", "console-bin.png", None),
         (str(REAL), "console-real-scene.png", None),
         ("builtin:sphere", "console-why-no-multi.png", "Why / trace"),
     ]
     with sync_playwright() as p, tempfile.TemporaryDirectory() as tmp:
-        browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=flags)
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
         for source, name, tab in shots:
-            cell = CellConfig.load().with_zenoh(router_endpoint=f"tcp/127.0.0.1:{free_port()}")
-            app = ConsoleApp(source, cell, port=free_port(), audit_path=Path(tmp) / "a.db")
+            cell = CellConfig.load().with_zenoh(
+                router_endpoint=f"tcp/127.0.0.1:{free_loopback_port()}"
+            )
+            app = ConsoleApp(source, cell, port=free_loopback_port(), audit_path=Path(tmp) / "a.db")
             try:
                 while app.view is None:
                     time.sleep(0.05)

@@ -2,16 +2,10 @@
 
 from __future__ import annotations
 
-import socket
 from dataclasses import replace
 
 from robot_bridge.cell_config import CellConfig
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from robot_bridge.zenoh_session import free_loopback_port as free_port
 
 
 def fast_cell(**zenoh: object) -> CellConfig:

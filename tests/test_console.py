@@ -93,7 +93,7 @@ def app(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-de
         audit_path=Path(tmp_path_factory.mktemp("audit")) / "audit.db",
     )
     deadline = time.monotonic() + 30
-    while a.view is None and time.monotonic() < deadline:
+    while not a.plan_times and time.monotonic() < deadline:  # planned and drawn
         time.sleep(0.05)
     yield a
     a.close()
@@ -108,14 +108,17 @@ def test_app_plans_on_start_and_draws_the_layers(app) -> None:  # type: ignore[n
 
 
 def test_parameter_change_replans(app) -> None:  # type: ignore[no-untyped-def]
-    before = app.view.plan_id
+    before = len(app.plan_times)
     app.sl_voxel.value = 8.0  # what the slider does when moved in a browser
     deadline = time.monotonic() + 30
-    while app.view.plan_id == before and time.monotonic() < deadline:
+    while len(app.plan_times) == before and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert app.view.plan_id != before
+    assert len(app.plan_times) > before
     assert app.view.result.stage("voxel grid").detail["voxel_size_mm"] == pytest.approx(8.0)
+    before = len(app.plan_times)
     app.sl_voxel.value = 5.0
+    while len(app.plan_times) == before and time.monotonic() < deadline + 30:
+        time.sleep(0.05)
 
 
 def test_approval_needs_control_and_goes_through_the_bridge(app) -> None:  # type: ignore[no-untyped-def]

@@ -12,18 +12,9 @@ import numpy as np
 import pytest
 from bridge_helpers import fast_cell, free_port
 
-CHROMIUM = "/usr/bin/chromium"
-ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--use-gl=swiftshader",
-    "--enable-unsafe-swiftshader",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-    "--disable-quic",
-]
+from console.headless import CHROMIUM
+from console.headless import FLAGS as ARGS
+
 SHOTS = (
     Path(os.environ.get("MULTICUP_SCREENSHOTS", ""))
     if os.environ.get("MULTICUP_SCREENSHOTS")
@@ -50,7 +41,7 @@ def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
         port=free_port(),
         audit_path=Path(tmp_path_factory.mktemp("audit")) / "audit.db",
     )
-    assert wait_for(lambda: a.view is not None)
+    assert wait_for(lambda: bool(a.plan_times))  # planned and drawn
     yield a
     a.close()
 

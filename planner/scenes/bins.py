@@ -17,6 +17,7 @@ from scipy import ndimage
 from planner.errors import ConfigError
 from planner.scene import Scene
 from planner.scenes.primitives import intrinsics
+from planner.scenes.raycast import cast
 from planner.scenes.seal import truth_affordance
 
 ObjectSet = Literal["boxes", "fruits", "daily"]
@@ -275,10 +276,9 @@ def render_bin(
     K = intrinsics(width, height)
     T_wc = camera_pose(camera_height)
     T_cw = np.linalg.inv(T_wc)
-    rs = o3d.t.geometry.RaycastingScene()
     sx, sy = tote.size[0] / 2, tote.size[1] / 2
     h, t = tote.height, tote.wall
-    bin_ids = []
+    meshes = []
     for size, pos in [
         ((2 * sx + 2 * t + 1.0, 2 * sy + 2 * t + 1.0, t), (0, 0, -t / 2)),
         ((t, 2 * sy + 2 * t, h), (sx + t / 2, 0, h / 2)),
@@ -289,34 +289,14 @@ def render_bin(
         m = o3d.geometry.TriangleMesh.create_box(*size)
         m.translate(np.asarray(pos) - np.asarray(size) / 2)
         m.transform(T_cw)
-        bin_ids.append(rs.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(m)))
-    obj_of_geom = {}
+        meshes.append((m, 0))
     for k, it in enumerate(items):
-        if not present[k]:
-            continue
-        m = _item_mesh(it)
-        m.transform(T_cw @ poses[k])
-        obj_of_geom[rs.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(m))] = k + 1
-    tensor: Any = o3d.core.Tensor
-    rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
-        intrinsic_matrix=tensor(K),
-        extrinsic_matrix=tensor(np.eye(4)),
-        width_px=width,
-        height_px=height,
-    )
-    hit = rs.cast_rays(rays)
-    r = rays.numpy()
-    th = hit["t_hit"].numpy()
-    geom = hit["geometry_ids"].numpy().astype(np.int64)
-    normals = hit["primitive_normals"].numpy().astype(np.float64)
-    finite = np.isfinite(th)
-    depth = np.where(finite, r[..., 2] + th * r[..., 5], 0.0)
-    obj = np.full((height, width), -1, dtype=np.int32)
-    obj[finite] = 0
-    for gid, k in obj_of_geom.items():
-        obj[finite & (geom == gid)] = k
-    normals *= np.where(np.einsum("hwc,hwc->hw", normals, r[..., 3:]) > 0, -1.0, 1.0)[..., None]
-    normals[~finite] = 0
+        if present[k]:
+            m = _item_mesh(it)
+            m.transform(T_cw @ poses[k])
+            meshes.append((m, k + 1))
+    depth, obj, normals = cast(meshes, K, width, height)
+    finite = obj >= 0
     aff = truth_affordance(depth, K, normals, obj, cup_radius)
     measured = depth.copy()
     if noise:

@@ -99,34 +99,13 @@ def render(
     """
     import open3d as o3d
 
+    from planner.scenes.raycast import cast
+
     k = intrinsics(width, height) if K is None else np.asarray(K, dtype=np.float64)
-    rs = o3d.t.geometry.RaycastingScene()
     floor = o3d.geometry.TriangleMesh.create_box(20.0, 20.0, 0.01)
     floor.translate(np.array([-10.0, -10.0, floor_depth]))
-    ids = [rs.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(floor))]
-    for obj in objects:
-        ids.append(rs.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(obj.mesh())))
-    tensor: Any = o3d.core.Tensor  # its stubs do not know numpy arrays
-    rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
-        intrinsic_matrix=tensor(k),
-        extrinsic_matrix=tensor(np.eye(4)),
-        width_px=width,
-        height_px=height,
-    )
-    hit = rs.cast_rays(rays)
-    r = rays.numpy()
-    t = hit["t_hit"].numpy()
-    geom = hit["geometry_ids"].numpy().astype(np.int64)
-    normals = hit["primitive_normals"].numpy().astype(np.float64)
-    finite = np.isfinite(t)
-    depth = np.where(finite, r[..., 2] + t * r[..., 5], 0.0)
-    lookup = {gid: i for i, gid in enumerate(ids)}
-    obj_id = np.full((height, width), -1, dtype=np.int32)
-    for gid, i in lookup.items():
-        obj_id[finite & (geom == gid)] = i
-    dirs = r[..., 3:]
-    normals *= np.where(np.einsum("hwc,hwc->hw", normals, dirs) > 0, -1.0, 1.0)[..., None]
-    normals[~finite] = 0.0
+    meshes = [(floor, 0)] + [(obj.mesh(), i + 1) for i, obj in enumerate(objects)]
+    depth, obj_id, normals = cast(meshes, k, width, height)
     on_obj = obj_id > 0
     if affordance == "analytic":
         from planner.affordance import analytic_affordance
