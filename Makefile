@@ -5,7 +5,7 @@ setup:
 	@bash scripts/setup.sh
 
 run: setup
-	.venv/bin/multicup console --scene builtin:bin
+	.venv/bin/multicup console --scene generated:boxes
 
 test:
 	@MULTICUP_BROWSER=1 bash scripts/setup.sh

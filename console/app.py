@@ -34,11 +34,21 @@ from robot_bridge.bridge import Bridge, CycleReport, StepReport
 from robot_bridge.cell_config import CellConfig
 from robot_bridge.reachability import Reachability
 
+GENERATED_CAMERA_HEIGHT = 0.8
+"""The default cell's camera hangs 0.8 m above its tote floor."""
 
-def load_source(source: str) -> Scene:
-    from planner.cli import resolve_scene
 
-    return resolve_scene(source)
+def load_source(source: str) -> tuple[Scene, Any]:
+    """The scene, and for ``generated:SET[:SEED]`` the MuJoCo bin behind it (else None), so
+    that picked objects can leave the bin and the rest resettle."""
+    from planner.cli import GENERATED_PREFIX, parse_generated, resolve_scene
+
+    if source.startswith(GENERATED_PREFIX):
+        from planner.scenes.bins import generate_bin
+
+        obj_set, seed = parse_generated(source)
+        return generate_bin(obj_set, seed, camera_height=GENERATED_CAMERA_HEIGHT)
+    return resolve_scene(source), None
 
 
 @dataclass
@@ -77,9 +87,13 @@ class ConsoleApp:
         self.gripper = self.cell.gripper
         self.config = config or PlannerConfig(nms=True)
         self.source = scene_source
-        self.scene = load_source(scene_source)
+        self.scene, self.bin_sim = load_source(scene_source)
         self.scene_id = f"{self.scene.name}-{uuid.uuid4().hex[:8]}"
-        self.sources = [f"builtin:{n}" for n in BUILTIN_SCENES] + list(extra_sources or [])
+        self.sources = (
+            [f"generated:{s}" for s in ("boxes", "fruits", "daily")]
+            + [f"builtin:{n}" for n in BUILTIN_SCENES]
+            + list(extra_sources or [])
+        )
         if scene_source not in self.sources:
             self.sources.insert(0, scene_source)
         self.sim = None
@@ -425,7 +439,7 @@ class ConsoleApp:
     # -- scene sources ----------------------------------------------------------------------
     def set_scene_source(self, source: str) -> None:
         try:
-            scene = load_source(source)
+            scene, self.bin_sim = load_source(source)
         except MulticupError as exc:
             self.notify(None, "Cannot load scene", str(exc))
             return
@@ -466,6 +480,7 @@ class ConsoleApp:
         except (MulticupError, zipfile.BadZipFile) as exc:
             self.notify(client, "Upload refused", str(exc))
             return
+        self.bin_sim = None
         self._set_scene(scene, f"upload:{name}")
         self.notify(client, "Scene loaded", f"{name}: {scene.shape[1]}x{scene.shape[0]}", "green")
 
@@ -514,7 +529,7 @@ class ConsoleApp:
         self._refresh_cycle()
         if report.ok:
             self.notify(None, "Pick done", f"cups {grasp.active_cups} held the part(s)", "green")
-            self.scene = remove_picked(self.scene, grasp, v.result.artifacts.clusters)
+            self.scene = self._after_pick(grasp, v)
             if self.sim is not None:
                 self.sim.valve.set_scene(self.scene)
             self.replan()
@@ -527,6 +542,30 @@ class ConsoleApp:
     def _set_mode_widget(self, mode: str) -> None:
         widget: Any = self.dd_mode
         widget.value = mode
+
+    def _after_pick(self, grasp: Any, v: PlanView) -> Scene:
+        """The scene once the picked objects are gone: a generated bin resettles in MuJoCo and is
+        seen again; other scenes lose the picked objects' pixels."""
+        if self.bin_sim is None:
+            return remove_picked(self.scene, grasp, v.result.artifacts.clusters)
+        from planner.scenes.bins import render_bin
+        from planner.scenes.editing import objects_under_cups
+
+        ids = np.asarray(self.scene.truth["object_id"])
+        picked = sorted(
+            {int(k) - 1 for k in np.unique(ids[objects_under_cups(self.scene, grasp)]) if k > 0}
+        )
+        sim = self.bin_sim
+        sim.remove(picked)
+        return render_bin(
+            sim.items,
+            sim.poses(),
+            sim.present,
+            sim.tote,
+            np.random.default_rng(len(self.audit.events(kind="cycle"))),
+            camera_height=GENERATED_CAMERA_HEIGHT,
+            name=self.scene.name,
+        )
 
     def reject(self, client: Any) -> None:
         self.arbiter.check(self._cid(client), "reject")

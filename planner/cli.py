@@ -22,6 +22,19 @@ from planner.result import PlanResult
 from planner.scene import Scene
 
 BUILTIN_PREFIX = "builtin:"
+GENERATED_PREFIX = "generated:"
+
+
+def parse_generated(source: str) -> tuple[str, int]:
+    """``generated:SET[:SEED]`` -> (set, seed)."""
+    parts = source[len(GENERATED_PREFIX) :].split(":")
+    try:
+        return parts[0], int(parts[1]) if len(parts) > 1 else 0
+    except ValueError as exc:
+        raise InputFileError(
+            f"scene {source!r}: expected generated:SET[:SEED] with an integer "
+            "seed, e.g. generated:boxes:3"
+        ) from exc
 
 
 def resolve_scene(source: str, affordance: str | None = None, cup_radius: float = 0.01) -> Scene:
@@ -31,6 +44,12 @@ def resolve_scene(source: str, affordance: str | None = None, cup_radius: float 
         from planner.scenes import builtin_scene
 
         return builtin_scene(source[len(BUILTIN_PREFIX) :], affordance or "truth")
+    if source.startswith(GENERATED_PREFIX):
+        from planner.scenes.bins import generate_bin
+
+        obj_set, seed = parse_generated(source)
+        # Seen from 0.8 m, as the default cell's camera sees its tote.
+        return generate_bin(obj_set, seed, camera_height=0.8)[0]
     scene = load_scene(source)
     if affordance == "analytic":
         from planner.affordance import analytic_affordance

@@ -137,3 +137,29 @@ def test_approval_needs_control_and_goes_through_the_bridge(app) -> None:  # typ
     rec = app.audit.events(kind="approval", command_id=approval)
     assert rec and rec[0].plan_id == plan_id
     app.arbiter.release(-1)
+
+
+def test_generated_bin_resettles_after_a_pick(tmp_path: Path) -> None:
+    from console.app import ConsoleApp
+
+    app = ConsoleApp("generated:boxes:2", fast_cell(), port=free_port(),
+                     audit_path=tmp_path / "audit.db")
+    try:
+        deadline = time.monotonic() + 60
+        while not app.plan_times and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert app.bin_sim is not None and app.view.result.kind == "multi"
+        before = int(app.bin_sim.present.sum())
+        drawn = len(app.plan_times)
+        app.arbiter.request(-1)
+        app.approve(None)
+        app.cycle_thread.join(60)
+        assert app.last_report.ok, app.last_report.reason
+        assert int(app.bin_sim.present.sum()) < before  # the picked boxes left the bin
+        gone = set(np.flatnonzero(~app.bin_sim.present) + 1)
+        assert not gone & set(np.unique(app.scene.truth["object_id"]).tolist())
+        while len(app.plan_times) == drawn and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert len(app.plan_times) > drawn  # and the console planned again on what is left
+    finally:
+        app.close()

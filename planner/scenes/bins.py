@@ -330,14 +330,24 @@ def generate_bin(
     width: int = 640,
     height: int = 480,
     tote: Tote | None = None,
+    camera_height: float = 0.55,
 ) -> tuple[Scene, BinSim]:
-    """One settled bin of ``obj_set``, reproducible from ``seed``."""
+    """One settled bin of ``obj_set``, reproducible from ``seed``, seen from
+    ``camera_height`` metres above the tote floor."""
     rng = np.random.default_rng(seed)
     tote = tote or Tote()
     n = n_objects if n_objects is not None else int(rng.integers(8, 14))
     items = sample_items(obj_set, n, rng)
     sim = BinSim(items, tote, rng)
     scene = render_bin(
-        items, sim.poses(), sim.present, tote, rng, width, height, name=f"{obj_set}-{seed:04d}"
+        items,
+        sim.poses(),
+        sim.present,
+        tote,
+        rng,
+        width,
+        height,
+        camera_height=camera_height,
+        name=f"{obj_set}-{seed:04d}",
     )
     return scene, sim
