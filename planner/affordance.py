@@ -10,15 +10,20 @@ from __future__ import annotations
 import numpy as np
 
 from planner.points import image_normals
-from planner.scenes.seal import seal_quality, window_px
+from planner.scenes.seal import (
+    COMPLIANT_RESIDUAL_MAX,
+    COMPLIANT_SPREAD_MAX,
+    seal_quality,
+    window_px,
+)
 
 
 def analytic_affordance(
     depth: np.ndarray,
     K: np.ndarray,
     cup_radius: float = 0.01,
-    residual_max: float = 0.002,
-    spread_max: float = 0.03,
+    residual_max: float = COMPLIANT_RESIDUAL_MAX,
+    spread_max: float = COMPLIANT_SPREAD_MAX,
     mask: np.ndarray | None = None,
 ) -> np.ndarray:
     """Seal quality per pixel, (H, W) float32 in [0, 1].
@@ -29,7 +34,8 @@ def analytic_affordance(
         cup_radius: metres; the window is the cup's footprint at the median depth.
         residual_max: metres of RMS plane-fit residual at which the score reaches 0.
         spread_max: normal spread (1 - |mean normal|) at which the score reaches 0
-            (0.03 is about a 14 degree cone).
+            (0.06 is about a 20 degree cone). Both default to the compliant cup of the
+            ground-truth seal model, so that the estimate and the truth use one model.
         mask: optional (H, W) bool; pixels outside it (e.g. the empty bin, found by background
             subtraction) get 0.
     """
@@ -37,11 +43,14 @@ def analytic_affordance(
     out = np.zeros(depth.shape, dtype=np.float32)
     if not valid.any():
         return out
+    r_px = window_px(cup_radius, K, depth)
+    # Normals smoothed at a third of the cup's footprint: sensor noise at the pixel scale is
+    # not what the cup's lip feels.
     score = seal_quality(
         depth,
         K,
-        image_normals(depth, K, sigma_px=1.0),
-        window_px(cup_radius, K, depth),
+        image_normals(depth, K, sigma_px=max(1.0, r_px / 3)),
+        r_px,
         residual_max,
         spread_max,
     )

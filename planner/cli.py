@@ -224,7 +224,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         for obj_set in sets:
             group = [s for s in use if s.name.split("-")[0] == obj_set]
             rows, cup_rows = evaluate_scenes(group, gripper, config, progress=True)
-            label = f"{obj_set} {gripper.name} {args.affordance}"
+            truth = all("object_id" in s.truth for s in group)
+            label = f"{obj_set} {gripper.name} {args.affordance if truth else 'map'}"
             summaries.append(summarize(label, rows, cup_rows))
             cups[label] = cup_rows
     paths = write_tables(summaries, cups, Path(args.out))

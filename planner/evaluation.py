@@ -44,6 +44,7 @@ class SceneEval:
     n_obj_true: int
     n_obj_match: bool
     plan_ms: float
+    has_truth: bool = True
 
 
 def evaluate_grasp(scene: Scene, grasp: Grasp) -> tuple[list[CupEval], int]:
@@ -102,8 +103,9 @@ def evaluate_scenes(
     scene_rows, cup_rows = [], []
     for s in it:
         r: PlanResult = plan(s, gripper, config)
+        truth = "object_id" in s.truth and "depth" in s.truth
         if r.best is None:
-            scene_rows.append(SceneEval(s.name, "none", 0, 0, False, r.total_ms))
+            scene_rows.append(SceneEval(s.name, "none", 0, 0, False, r.total_ms, truth))
             continue
         cups, n_true = evaluate_grasp(s, r.best)
         cup_rows += cups
@@ -115,6 +117,7 @@ def evaluate_scenes(
                 n_true,
                 r.best.n_objects == n_true,
                 r.total_ms,
+                truth,
             )
         )
     return scene_rows, cup_rows
@@ -134,11 +137,14 @@ def summarize(label: str, scenes: list[SceneEval], cups: list[CupEval]) -> dict[
         "pos_err_mm_median": med([c.position_error_mm for c in cups]),
         "ori_err_deg_median": med([c.orientation_error_deg for c in cups]),
         "seal_rate": round(sum(c.seals for c in cups) / max(len(cups), 1), 3),
+        # Without ground truth there are no true objects to count: not measurable.
         "n_obj_match": round(
             sum(s.n_obj_match for s in scenes if s.kind != "none")
             / max(sum(s.kind != "none" for s in scenes), 1),
             3,
-        ),
+        )
+        if all(s.has_truth for s in scenes)
+        else float("nan"),
         "plan_ms_median": med([s.plan_ms for s in scenes]),
     }
 

@@ -29,7 +29,7 @@ def main() -> int:
     from robot_bridge.cell_config import CellConfig
 
     shots = [
-        ("builtin:bin", "console-bin.png", None),
+        ("generated:boxes", "console-bin.png", None),
         (str(REAL), "console-real-scene.png", None),
         ("builtin:sphere", "console-why-no-multi.png", "Why / trace"),
     ]

@@ -157,6 +157,6 @@ def test_eval_runs_on_the_real_scene(
 
     assert main(["eval", "--scenes", str(real_dir), "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert "suction_fcn_demo two_cup truth" in out
+    assert "suction_fcn_demo two_cup map" in out and "| nan |" in out  # n_obj: no truth
     rows = (tmp_path / "cups.csv").read_text().splitlines()
     assert len(rows) >= 3  # a header and the active cups, with affordance and normal agreement

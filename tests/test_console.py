@@ -142,8 +142,9 @@ def test_approval_needs_control_and_goes_through_the_bridge(app) -> None:  # typ
 def test_generated_bin_resettles_after_a_pick(tmp_path: Path) -> None:
     from console.app import ConsoleApp
 
-    app = ConsoleApp("generated:boxes:2", fast_cell(), port=free_port(),
-                     audit_path=tmp_path / "audit.db")
+    app = ConsoleApp(
+        "generated:boxes:2", fast_cell(), port=free_port(), audit_path=tmp_path / "audit.db"
+    )
     try:
         deadline = time.monotonic() + 60
         while not app.plan_times and time.monotonic() < deadline:
