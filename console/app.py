@@ -354,7 +354,7 @@ class ConsoleApp:
         )
         self.md_trace.content = stage_table(result)
         self._plot(result)
-        self.select(0)
+        self.select(self._first_reachable(result))
         draw_ms = (time.perf_counter() - t0) * 1000
         self.view.draw_ms = draw_ms
         self.plan_times.append(ms + draw_ms)
@@ -383,6 +383,17 @@ class ConsoleApp:
             aspect=2.0,
             order=self.md_trace.order + 0.1,
         )
+
+    def _first_reachable(self, result: PlanResult, limit: int = 20) -> int:
+        """Index of the best grasp the arm can reach among the first ``limit`` (0 if none):
+        the ranked order is kept, unreachable ones are only skipped for the selection."""
+        if result.ranked is None or result.ranked.count == 0:
+            return 0
+        q = self.bridge.current_q()
+        for i in range(min(limit, result.ranked.count)):
+            if self.reach.check(result.ranked.grasp(i, self.gripper.valve_channels), q).reachable:
+                return i
+        return 0
 
     def _hits_orientation(self) -> int | None:
         if self.dd_hits.value != "selected grasp" or self.view is None:

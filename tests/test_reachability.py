@@ -71,7 +71,7 @@ def test_out_of_reach_says_which_pose(reach: Reachability) -> None:
 
 def test_wall_collision_is_named(reach: Reachability) -> None:
     # A TCP right at the +x wall: the gripper body hits it.
-    r = reach.check(grasp_at_base(reach, [0.715, 0.0, 0.2]))
+    r = reach.check(grasp_at_base(reach, [0.652, 0.0, 0.2]))
     assert not r.reachable
     assert "wall +x" in r.reason and "collision" in r.reason
 
