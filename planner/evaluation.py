@@ -66,6 +66,8 @@ def evaluate_grasp(scene: Scene, grasp: Grasp) -> tuple[list[CupEval], int]:
         rows.astype(float), cols.astype(float), depth[rows, cols].astype(float), scene.K
     )
     tree = cKDTree(pts) if len(pts) else None
+    # Whether a cup seals is the seal model's (ground-truth) call, not the planner's map's.
+    seal_map = np.asarray(truth.get("affordance", scene.affordance))
     out = []
     objects = set()
     for i in np.flatnonzero(grasp.active):
@@ -82,7 +84,7 @@ def evaluate_grasp(scene: Scene, grasp: Grasp) -> tuple[list[CupEval], int]:
         )
         u, v = np.rint(project(c[None], scene.K)[0]).astype(int)
         inside = 0 <= v < scene.shape[0] and 0 <= u < scene.shape[1]
-        aff = float(scene.affordance[v, u]) if inside else 0.0
+        aff = float(seal_map[v, u]) if inside else 0.0
         oid = int(ids[v, u]) if inside else -1
         if oid > 0:
             objects.add(oid)

@@ -57,6 +57,7 @@ def lifted_objects(
     ids = np.asarray(scene.truth["object_id"])
     masses = np.asarray(scene.truth["masses"])
     depth = np.asarray(scene.truth["depth"])
+    seal = np.asarray(scene.truth.get("affordance", scene.affordance))
     uv = np.rint(project(cup_centers[active], scene.K)).astype(int)
     per_obj: dict[int, list[bool]] = {}
     for (u, v), c in zip(uv, cup_centers[active], strict=True):
@@ -66,7 +67,7 @@ def lifted_objects(
         if oid <= 0:
             continue
         z_true = float(depth[v, u])
-        sealed = scene.affordance[v, u] >= 0.5 and abs(z_true - c[2]) < 0.01
+        sealed = seal[v, u] >= 0.5 and abs(z_true - c[2]) < 0.01
         per_obj.setdefault(oid, []).append(bool(sealed))
     out = []
     for oid, seals in per_obj.items():

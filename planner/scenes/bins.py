@@ -317,6 +317,8 @@ def render_bin(
         "masses": np.array([it.mass for it in items]),
         "present": present.copy(),
         "kinds": np.array([it.kind for it in items]),
+        # The seal model's answer, kept apart from the map the planner is given.
+        "affordance": aff,
     }
     return Scene.from_arrays(
         measured.astype(np.float32), K, aff, T_world_camera=T_wc, name=name, truth=truth
