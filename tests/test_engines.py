@@ -109,7 +109,9 @@ def test_padded_domain_finds_tcp_outside_the_points(four_cup: Gripper) -> None:
     assert same(padded, dense_candidates(grid, off, h, 2))
 
 
-@pytest.mark.parametrize(("name", "voxel"), [("two_cup", 0.005), ("four_cup", 0.008)])
+@pytest.mark.parametrize(
+    ("name", "voxel"), [("two_cup", 0.005), ("four_cup", 0.008), ("array_4x4", 0.015)]
+)
 def test_engines_agree_on_the_real_scene(real_scene: Scene, name: str, voxel: float) -> None:
     g = Gripper.load(name)
     cfg = PlannerConfig(voxel_size=voxel)
