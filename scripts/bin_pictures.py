@@ -26,12 +26,14 @@ def main() -> int:
         valid = d > 0
         lo, hi = np.percentile(d[valid], [1, 99])
         grey = np.where(valid, 1 - np.clip((d - lo) / (hi - lo), 0, 1), 0) * 255
-        sheet.paste(Image.fromarray(grey.astype(np.uint8)).convert("RGB").resize((320, 240)),
-                    (k * 320, 0))
+        sheet.paste(
+            Image.fromarray(grey.astype(np.uint8)).convert("RGB").resize((320, 240)), (k * 320, 0)
+        )
         a = scene.truth["affordance"]
         rgb = np.stack([a, 0.3 * a, 1 - a], axis=-1) * (scene.truth["object_id"] > 0)[..., None]
-        sheet.paste(Image.fromarray((rgb * 255).astype(np.uint8)).resize((320, 240)),
-                    (k * 320, 240))
+        sheet.paste(
+            Image.fromarray((rgb * 255).astype(np.uint8)).resize((320, 240)), (k * 320, 240)
+        )
     sheet.save(args.out)
     print("wrote", args.out)
     return 0
