@@ -164,3 +164,31 @@ def test_generated_bin_resettles_after_a_pick(tmp_path: Path) -> None:
         assert len(app.plan_times) > drawn  # and the console planned again on what is left
     finally:
         app.close()
+
+
+def test_upload_of_a_scene_and_of_a_zipped_suction_fcn_folder(
+    app,
+    real_dir: Path,  # type: ignore[no-untyped-def]
+    tmp_path: Path,
+) -> None:
+    import io
+    import zipfile
+
+    from viser._gui_handles import UploadedFile
+
+    scene = builtin_scene("large_box")
+    scene.save(tmp_path / "mine.npz")
+    app._on_upload(None, UploadedFile("mine.npz", (tmp_path / "mine.npz").read_bytes()))
+    assert app.scene.name == "large_box" and app.bin_sim is None
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for f in real_dir.iterdir():
+            z.write(f, f"demo/{f.name}")
+    app._on_upload(None, UploadedFile("demo.zip", buf.getvalue()))
+    assert app.scene.shape == (480, 640) and app.scene.color is not None
+    before = app.scene
+    app._on_upload(None, UploadedFile("notes.txt", b"hello"))
+    assert app.scene is before  # refused with a notification, nothing changed
+    events = [e.payload.get("source") for e in app.audit.events(kind="state")]
+    assert "upload:mine.npz" in events and "upload:demo.zip" in events
+    app.set_scene_source("builtin:two_boxes")
