@@ -143,6 +143,7 @@ class ConsoleApp:
             self.btn_release_control = g.add_button("Release control", color="gray")
             self.dd_mode = g.add_dropdown("Mode", ("manual", "auto"), initial_value="manual")
             self.md_selected = g.add_markdown("")
+            self.num_grasp = g.add_number("Grasp #", 1, min=1, step=1)
             self.btn_prev = g.add_button("Previous")
             self.btn_next = g.add_button("Next")
             self.btn_approve = g.add_button("Approve", color="green")
@@ -190,6 +191,7 @@ class ConsoleApp:
             self.md_audit = g.add_markdown("")
         self.btn_control.on_click(lambda e: self._guard(e.client, self.take_control))
         self.btn_release_control.on_click(lambda e: self.release_control(e.client))
+        self.num_grasp.on_update(lambda e: self._select_number())
         self.btn_prev.on_click(lambda e: self.select(self._sel() - 1))
         self.btn_next.on_click(lambda e: self.select(self._sel() + 1))
         self.btn_approve.on_click(lambda e: self._guard(e.client, self.approve))
@@ -414,6 +416,11 @@ class ConsoleApp:
             self.layers.draw_plan(self.view.result, self.gripper, self._hits_orientation())
             self.layers.draw_selected(self.view.result, self.gripper, self.view.selected)
 
+    def _select_number(self) -> None:
+        want = int(self.num_grasp.value) - 1
+        if want != self._sel():
+            self.select(want)
+
     def _sel(self) -> int:
         return self.view.selected if self.view is not None else 0
 
@@ -441,6 +448,9 @@ class ConsoleApp:
             + ("**reachable**" if reach.reachable else f"**unreachable**: {reach.reason}")
         )
         self.md_ranked.content = ranked_table(v.result, v.selected, reach_notes=v.notes)
+        if int(self.num_grasp.value) != v.selected + 1:
+            widget: Any = self.num_grasp
+            widget.value = v.selected + 1
         self.layers.draw_selected(v.result, self.gripper, v.selected)
         if reach.reachable and reach.q_grasp is not None and not self._cycle_running():
             self.layers.draw_arm(reach.q_grasp)

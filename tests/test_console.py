@@ -192,3 +192,20 @@ def test_upload_of_a_scene_and_of_a_zipped_suction_fcn_folder(
     events = [e.payload.get("source") for e in app.audit.events(kind="state")]
     assert "upload:mine.npz" in events and "upload:demo.zip" in events
     app.set_scene_source("builtin:two_boxes")
+
+
+def test_grasp_number_field_selects(app) -> None:  # type: ignore[no-untyped-def]
+    app.set_scene_source("builtin:two_boxes")
+    drawn = len(app.plan_times)
+    deadline = time.monotonic() + 30
+    while len(app.plan_times) == drawn and time.monotonic() < deadline:
+        time.sleep(0.02)
+    n = app.view.result.ranked.count
+    app.num_grasp.value = min(3, n)  # what typing a number in the browser does
+    deadline = time.monotonic() + 10
+    while app.view.selected != min(3, n) - 1 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert app.view.selected == min(3, n) - 1
+    assert f"**Grasp {min(3, n)} of {n}**" in app.md_selected.content
+    app.select(0)
+    assert int(app.num_grasp.value) == 1
