@@ -123,18 +123,7 @@ def plan(
         )
 
     if cfg.mode == "single":
-        clusters = cluster_points(pts, scene.depth, cfg)
-        art["clusters"] = clusters
-        trace.append(
-            StageTrace(
-                "clustering",
-                pts.count,
-                clusters.count,
-                clock.lap(),
-                "points -> clusters",
-                {"method": cfg.clustering},
-            )
-        )
+        clusters = _cluster_stage(pts, scene, cfg, trace, clock, art)
         return _finish_single(
             pts,
             gripper,
@@ -268,21 +257,7 @@ def plan(
             )
         )
 
-    clusters = cluster_points(pts, scene.depth, cfg)
-    art["clusters"] = clusters
-    trace.append(
-        StageTrace(
-            "clustering",
-            pts.count,
-            clusters.count,
-            clock.lap(),
-            "points -> clusters",
-            {
-                "method": cfg.clustering,
-                "noise_points": int(clusters.size[0]),
-            },
-        )
-    )
+    clusters = _cluster_stage(pts, scene, cfg, trace, clock, art)
 
     if checked is not None and checked.candidates.count:
         ranked = _rank_multi(
@@ -305,6 +280,30 @@ def plan(
         finish,
         reason,
     )
+
+
+def _cluster_stage(
+    pts: AffordablePoints,
+    scene: Scene,
+    cfg: PlannerConfig,
+    trace: list[StageTrace],
+    clock: _Clock,
+    art: dict[str, Any],
+) -> Clusters:
+    """Stage 8a, traced: the object clusters the ranking (or the fallback's scores) needs."""
+    clusters = cluster_points(pts, scene.depth, cfg)
+    art["clusters"] = clusters
+    trace.append(
+        StageTrace(
+            "clustering",
+            pts.count,
+            clusters.count,
+            clock.lap(),
+            "points -> clusters",
+            {"method": cfg.clustering, "noise_points": int(clusters.size[0])},
+        )
+    )
+    return clusters
 
 
 def _finish_single(

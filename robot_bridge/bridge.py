@@ -146,24 +146,29 @@ class Bridge:
             self._trigger_abort(f"{who} controller lost")
         self._emit("alive", dict(self.alive))
 
-    def _on_arm(self, sample: Any) -> None:
+    @staticmethod
+    def _decoded(sample: Any, kind: type[Message]) -> Any:
+        """A publication's message, or None when it is malformed (ignored, never acted on)."""
         try:
-            self.arm_state = decode(sample.payload.to_bytes(), ArmState)
+            return decode(sample.payload.to_bytes(), kind)
         except MessageError:
-            return
-        self._emit("arm_state", self.arm_state)
+            return None
+
+    def _on_arm(self, sample: Any) -> None:
+        state = self._decoded(sample, ArmState)
+        if state is not None:
+            self.arm_state = state
+            self._emit("arm_state", state)
 
     def _on_valve(self, sample: Any) -> None:
-        try:
-            self.valve_state = decode(sample.payload.to_bytes(), ValveState)
-        except MessageError:
-            return
-        self._emit("valve_state", self.valve_state)
+        state = self._decoded(sample, ValveState)
+        if state is not None:
+            self.valve_state = state
+            self._emit("valve_state", state)
 
     def _on_estop(self, sample: Any) -> None:
-        try:
-            e = decode(sample.payload.to_bytes(), EStop)
-        except MessageError:
+        e = self._decoded(sample, EStop)
+        if e is None:
             return
         self.estopped = e.active
         self.estop_reason = e.reason
