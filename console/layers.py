@@ -14,6 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from planner import Gripper, PlanResult, Scene
+from planner.normal_check import cup_centers
 from planner.points import point_map
 from robot_bridge.cell_config import CellConfig
 
@@ -194,12 +195,11 @@ class Layers:
             if checked is not None:
                 bad = ~checked.passed
                 if bad.any():
-                    dropped = self.to_base(grid.centers(cands.cell[bad]))
+                    tcp = grid.centers(cands.cell[bad])
+                    dropped = self.to_base(tcp)
                     # The failing cups themselves, where the normal check looked.
                     rot = art.orientations.rotations[cands.orientation[bad]]
-                    cup_pos = np.einsum("cab,nb->cna", rot, gripper.cup_positions)
-                    cup_pos = cup_pos + grid.centers(cands.cell[bad])[:, None]
-                    failed = cup_pos[checked.cup_failed[bad]]
+                    failed = cup_centers(rot, tcp, gripper.cup_positions)[checked.cup_failed[bad]]
                     if len(failed):
                         dropped = np.concatenate([dropped, self.to_base(failed)])
                     self._add(

@@ -340,28 +340,11 @@ class Bridge:
 
             return run
 
-        def valves(cups: dict[str, str], what: str) -> Callable[[], str]:
-            def run() -> str:
-                ack = self._command(
-                    self.keys.valve_cmd,
-                    valve_cmd(cups),
-                    self.cell.valve_timeout_s,
-                    "valve",
-                    plan_id,
-                    session,
-                )
-                if not ack.ok:
-                    raise _CycleStoppedError(f"valve {ack.status}: {ack.reason}")
-                state["valves"] = ack.state.get("cups", {})
-                state["valves_on"] = any(v == "on" for v in cups.values())
-                return what
-
-            return run
-
-        def part_check() -> str:
+        def valve_set(cups: dict[str, str]) -> dict[str, Any]:
+            """Send a valve command (empty: report only); returns the per-cup state."""
             ack = self._command(
                 self.keys.valve_cmd,
-                valve_cmd({}),
+                valve_cmd(cups),
                 self.cell.valve_timeout_s,
                 "valve",
                 plan_id,
@@ -369,8 +352,20 @@ class Bridge:
             )
             if not ack.ok:
                 raise _CycleStoppedError(f"valve {ack.status}: {ack.reason}")
-            cups = ack.state.get("cups", {})
-            state["valves"] = cups
+            reported: dict[str, Any] = ack.state.get("cups", {})
+            state["valves"] = reported
+            return reported
+
+        def valves(cups: dict[str, str], what: str) -> Callable[[], str]:
+            def run() -> str:
+                valve_set(cups)
+                state["valves_on"] = any(v == "on" for v in cups.values())
+                return what
+
+            return run
+
+        def part_check() -> str:
+            cups = valve_set({})
             missing = [
                 f"cup {i} (valve {self.cell.gripper.valve_channels[i]}, "
                 f"{cups.get(str(i), {}).get('vacuum_kpa', '?')} kPa)"

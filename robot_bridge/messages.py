@@ -53,6 +53,15 @@ def _text(v: Any, where: str, max_len: int = 200) -> str:
     return v
 
 
+def _command_ids(d: dict[str, Any], where: str) -> tuple[str, str, str, str]:
+    """The ids every command carries: id, plan_id, scene_id, session."""
+    ids = [
+        _text(_req(d, k, str, where), f"{where}.{k}")
+        for k in ("id", "plan_id", "scene_id", "session")
+    ]
+    return ids[0], ids[1], ids[2], ids[3]
+
+
 @dataclass(frozen=True)
 class Message:
     """Base: the envelope fields and JSON encoding."""
@@ -98,10 +107,7 @@ class ArmCommand(Message):
         if not (0 <= dur <= MAX_DURATION_S):
             raise MessageError(f"{w}.duration_s: found {dur}, expected 0 .. {MAX_DURATION_S} s")
         return cls(
-            _text(_req(d, "id", str, w), f"{w}.id"),
-            _text(_req(d, "plan_id", str, w), f"{w}.plan_id"),
-            _text(_req(d, "scene_id", str, w), f"{w}.scene_id"),
-            _text(_req(d, "session", str, w), f"{w}.session"),
+            *_command_ids(d, w),
             step,
             qf,
             dur,
@@ -136,10 +142,7 @@ class ValveCommand(Message):
                 raise MessageError(f"{w}.cups[{k}]: found {v!r}, expected 'on' or 'off'")
             out[str(int(k))] = v
         return cls(
-            _text(_req(d, "id", str, w), f"{w}.id"),
-            _text(_req(d, "plan_id", str, w), f"{w}.plan_id"),
-            _text(_req(d, "scene_id", str, w), f"{w}.scene_id"),
-            _text(_req(d, "session", str, w), f"{w}.session"),
+            *_command_ids(d, w),
             out,
             _finite(d.get("ts", time.time()), f"{w}.ts"),
         )
