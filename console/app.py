@@ -17,12 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from console.control import ControlArbiter, ControlError
+from console.app_names import ConsoleNames, client_id
+from console.control import ControlError
 from console.explain import ranked_table, stage_table, why_no_multi
 from console.layers import Layers
 from console.operator_session import (
-    LOCAL,
-    Mode,
     Notice,
     OperatorSession,
     PlanView,
@@ -31,25 +30,27 @@ from console.operator_session import (
     load_source,
 )
 from console.panels import Panels, cycle_text
-from console.worker import PlanJob
-from planner import Gripper, MulticupError, PlannerConfig, Scene
+from console.worker import PLANNERS, PlanJob, Planner, plan_in_process
+from planner import MulticupError, PlannerConfig, Scene
 from planner.scenes import BUILTIN_SCENES
 from robot_bridge.audit import AuditLog, default_audit_path
-from robot_bridge.bridge import Bridge, CycleReport, StepReport
+from robot_bridge.bridge import Bridge
 from robot_bridge.cell_config import CellConfig
 
 __all__ = ["ConsoleApp", "PlanView", "add_parsers", "load_source"]
 
 
-def client_id(client: Any) -> int:
-    """viser's client id, or :data:`LOCAL` for an action without a browser (a server-side
-    write to a widget, a script, a test)."""
-    return int(client.client_id) if client is not None else LOCAL
+def add_parsers(sub: Any) -> None:
+    """The ``multicup console`` subcommand (it lives in :mod:`console.cli`)."""
+    from console.cli import add_console_parser
+
+    add_console_parser(sub)
 
 
-class ConsoleApp(SessionListener):
+class ConsoleApp(ConsoleNames, SessionListener):
     """One console: a viser server, the operator session with its planner worker, the bridge
-    and (by default) the embedded simulated cell."""
+    and (by default) the embedded simulated cell. The shorter names (``app.view``,
+    ``app.approve(client)``, ...) come from :class:`~console.app_names.ConsoleNames`."""
 
     def __init__(
         self,
@@ -63,12 +64,17 @@ class ConsoleApp(SessionListener):
         extra_sources: list[str] | None = None,
         live: bool = False,
         camera_hz: float = 2.0,
+        planner: str = "inprocess",
     ) -> None:
         """``live``: plan the cell's camera stream (``multicup/<cell>/camera/depth``), every
         new frame at once, instead of a stored scene; with the embedded simulated cell its
-        camera publishes ``scene_source``'s bin at ``camera_hz`` frames per second."""
+        camera publishes ``scene_source``'s bin at ``camera_hz`` frames per second.
+        ``planner``: ``"inprocess"`` plans here; ``"zenoh"`` sends every plan to the cell's
+        planner service (``multicup planner serve``), with the same screens."""
         import viser
 
+        if planner not in PLANNERS:
+            raise MulticupError(f"planner: found {planner!r}, expected one of {PLANNERS}")
         cell = cell or CellConfig.load()
         scene, bin_sim = load_source(scene_source)
         sources = (
@@ -95,6 +101,12 @@ class ConsoleApp(SessionListener):
                 self.sim = SimCell(cell, scene)
         self.audit = AuditLog(audit_path or default_audit_path())
         self.bridge = Bridge(cell, self.audit)
+        plans: Planner = plan_in_process
+        if planner == "zenoh":
+            from console.service_planner import ServicePlanner
+
+            plans = ServicePlanner(self.bridge.session, cell.name)
+        self.planner = planner
         self.session = OperatorSession(
             cell,
             self.bridge,
@@ -106,6 +118,7 @@ class ConsoleApp(SessionListener):
             sim=self.sim,
             sources=sources,
             listener=self,
+            planner=plans,
         )
         self._drawn_scene: Scene | None = None
         self.server = viser.ViserServer(host=host, port=port, label="multicup", verbose=False)
@@ -132,104 +145,6 @@ class ConsoleApp(SessionListener):
             self.feed = FrameFeed(self.bridge.session, cell.name, self.session.set_frame)
         else:
             self.session.start()
-
-    # -- the session's state, under the names the console always had ---------------------------
-    @property
-    def cell(self) -> CellConfig:
-        return self.session.cell
-
-    @property
-    def gripper(self) -> Gripper:
-        return self.session.gripper
-
-    @property
-    def config(self) -> PlannerConfig:
-        return self.session.config
-
-    @property
-    def arbiter(self) -> ControlArbiter:
-        return self.session.arbiter
-
-    @property
-    def view(self) -> PlanView | None:
-        return self.session.view
-
-    @property
-    def mode(self) -> Mode:
-        return self.session.mode
-
-    @property
-    def scene(self) -> Scene:
-        return self.session.scene
-
-    @property
-    def bin_sim(self) -> Any:
-        return self.session.bin_sim
-
-    @property
-    def source(self) -> str:
-        return self.session.source
-
-    @property
-    def sources(self) -> list[str]:
-        return self.session.sources
-
-    @property
-    def cycle_thread(self) -> threading.Thread | None:
-        return self.session.cycle_thread
-
-    @property
-    def cycle_steps(self) -> list[StepReport]:
-        return self.session.cycle_steps
-
-    @property
-    def last_report(self) -> CycleReport | None:
-        return self.session.last_report
-
-    @last_report.setter
-    def last_report(self, report: CycleReport | None) -> None:
-        self.session.last_report = report
-
-    @property
-    def plan_times(self) -> list[float]:
-        return self.session.plan_times
-
-    # The widgets most used from outside (tests, scripts); the rest are on ``self.panels``.
-    @property
-    def md_status(self) -> Any:
-        return self.panels.md_status
-
-    @property
-    def md_selected(self) -> Any:
-        return self.panels.md_selected
-
-    @property
-    def md_timing(self) -> Any:
-        return self.panels.md_timing
-
-    @property
-    def md_cycle(self) -> Any:
-        return self.panels.md_cycle
-
-    @property
-    def num_grasp(self) -> Any:
-        return self.panels.num_grasp
-
-    @property
-    def sl_voxel(self) -> Any:
-        return self.panels.sl_voxel
-
-    @property
-    def dd_mode(self) -> Any:
-        return self.panels.dd_mode
-
-    @property
-    def dd_gripper(self) -> Any:
-        return self.panels.dd_gripper
-
-    @property
-    def dd_scene(self) -> Any:
-        return self.panels.dd_scene
 
     # -- wiring ----------------------------------------------------------------------------
     def _wire(self) -> None:
@@ -295,43 +210,6 @@ class ConsoleApp(SessionListener):
             except Exception:
                 pass
 
-    # -- the operator actions, as they were on ConsoleApp --------------------------------------
-    def approve(self, client: Any) -> str:
-        return self.session.approve(client_id(client))
-
-    def reject(self, client: Any) -> None:
-        self.session.reject(client_id(client))
-
-    def select(self, index: int, client: Any = None) -> Selection | None:
-        return self.session.select(client_id(client), index)
-
-    def take_control(self, client: Any) -> bool:
-        return self.session.take_control(client_id(client))
-
-    def release_control(self, client: Any) -> None:
-        self.session.release_control(client_id(client))
-
-    def set_mode(self, client: Any, mode: Mode) -> None:
-        self.session.set_mode(client_id(client), mode)
-
-    def set_scene_source(self, source: str, client: Any = None) -> None:
-        self.session.set_scene_source(client_id(client), source)
-
-    def set_gripper(self, name: str, client: Any = None) -> None:
-        self.session.set_gripper(client_id(client), name)
-
-    def estop(self, client: Any) -> None:
-        self.session.estop(client_id(client))
-
-    def release_estop(self, client: Any) -> None:
-        self.session.release_estop(client_id(client))
-
-    def replan(self) -> int:
-        return self.session.replan()
-
-    def _cycle_running(self) -> bool:
-        return self.session.cycle_running()
-
     def _on_upload(self, client: Any, file: Any) -> None:
         name = str(getattr(file, "name", "upload"))
 
@@ -380,16 +258,18 @@ class ConsoleApp(SessionListener):
         self.panels.md_why.content = why_no_multi(result, job.config) or (
             f"Multiple-cup grasp found: {view.count} candidates."
         )
-        self.panels.md_trace.content = stage_table(result)
+        self.panels.md_trace.content = stage_table(result) + _planned_by(result)
         self.panels.plot(result)
 
     def plan_failed(self, message: str) -> None:
         self.panels.md_timing.content = f"planning failed: {message}"
 
     def plan_timed(self, view: PlanView) -> None:
+        worker = getattr(view.result.artifacts, "worker", None)
+        where = "" if worker is None else f" on planner worker {worker}"
         self._timing = (
-            f"plan {view.result.total_ms:.0f} ms (request to result {view.plan_ms:.0f} ms), "
-            f"draw {view.draw_ms:.0f} ms"
+            f"plan {view.result.total_ms:.0f} ms{where} (request to result "
+            f"{view.plan_ms:.0f} ms), draw {view.draw_ms:.0f} ms"
         )
         self.panels.md_timing.content = self._timing + self._freshness()
 
@@ -493,60 +373,13 @@ class ConsoleApp(SessionListener):
         self.server.stop()
 
 
-def add_parsers(sub: Any) -> None:
-    p = sub.add_parser("console", help="open the operator console (viser) with the simulated cell")
-    p.add_argument("--host", default="127.0.0.1", help="bind address (default loopback only)")
-    p.add_argument("--port", type=int, default=8080)
-    p.add_argument(
-        "--scene", default="builtin:bin", help="builtin:NAME, a Suction FCN folder or a .npz scene"
+def _planned_by(result: Any) -> str:
+    """Under the stage table: which layers a plan made by the planner service lacks."""
+    worker = getattr(result.artifacts, "worker", None)
+    if worker is None:
+        return ""
+    return (
+        f"\n\nPlanned by the planner service (worker {worker}); the kernel hits and the hits "
+        "the normal check dropped are not sent, so those two layers stay empty (start the "
+        "console with `--planner inprocess` to see them)."
     )
-    p.add_argument("--cell", default="default", help="cell TOML (name in static/cells or path)")
-    p.add_argument(
-        "--no-sim",
-        action="store_true",
-        help="do not start the simulated cell; connect to a running one",
-    )
-    p.add_argument("--audit", help="audit database (default: $MULTICUP_STATE_DIR/audit.db)")
-    p.add_argument(
-        "--live",
-        action="store_true",
-        help="plan the cell's camera stream, every new frame (the embedded cell's camera "
-        "publishes --scene)",
-    )
-    p.add_argument(
-        "--camera-hz", type=float, default=2.0, help="the embedded camera's frame rate (--live)"
-    )
-    p.set_defaults(func=_cmd_console)
-
-
-def _cmd_console(args: Any) -> int:
-    cell = CellConfig.load(args.cell)
-    extra = []
-    for cand in (Path("../shared/data/suction_fcn_demo"), Path("shared/data/suction_fcn_demo")):
-        if cand.is_dir():
-            extra.append(str(cand))
-            break
-    app = ConsoleApp(
-        args.scene,
-        cell,
-        args.host,
-        args.port,
-        embedded_sim=not args.no_sim,
-        audit_path=args.audit,
-        extra_sources=extra,
-        live=args.live,
-        camera_hz=args.camera_hz,
-    )
-    print(
-        f"multicup console on http://{args.host}:{args.port}  (scene {app.scene.name}, cell "
-        f"{cell.name}, audit {app.audit.path}); Ctrl-C to stop",
-        flush=True,
-    )
-    try:
-        while True:
-            time.sleep(1.0)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        app.close()
-    return 0

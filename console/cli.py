@@ -1,24 +1,91 @@
-"""The ``multicup`` command: plan, sim-cell, audit (and console)."""
+"""The ``multicup`` command: plan, sim-cell, audit, planner and console."""
 
 from __future__ import annotations
 
 import sys
+import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
+from console.worker import PLANNERS
 from planner.cli import build_parser, run
 from robot_bridge.cli import add_parsers as bridge_parsers
 
 
-def console_parsers(sub: Any) -> None:
-    # viser is imported only when the console runs, so plan and sim-cell start fast.
-    from console.app import add_parsers
+def add_console_parser(sub: Any) -> None:
+    """``multicup console``: viser is imported only when it runs, so other commands start fast."""
+    p = sub.add_parser("console", help="open the operator console (viser) with the simulated cell")
+    p.add_argument("--host", default="127.0.0.1", help="bind address (default loopback only)")
+    p.add_argument("--port", type=int, default=8080)
+    p.add_argument(
+        "--scene", default="builtin:bin", help="builtin:NAME, a Suction FCN folder or a .npz scene"
+    )
+    p.add_argument("--cell", default="default", help="cell TOML (name in static/cells or path)")
+    p.add_argument(
+        "--no-sim",
+        action="store_true",
+        help="do not start the simulated cell; connect to a running one",
+    )
+    p.add_argument("--audit", help="audit database (default: $MULTICUP_STATE_DIR/audit.db)")
+    p.add_argument(
+        "--live",
+        action="store_true",
+        help="plan the cell's camera stream, every new frame (the embedded cell's camera "
+        "publishes --scene)",
+    )
+    p.add_argument(
+        "--camera-hz", type=float, default=2.0, help="the embedded camera's frame rate (--live)"
+    )
+    p.add_argument(
+        "--planner",
+        choices=PLANNERS,
+        default="inprocess",
+        help="plan in this process (default), or send every plan to the cell's planner "
+        "service (zenoh: start `multicup planner serve --cell NAME` first)",
+    )
+    p.set_defaults(func=_cmd_console)
 
-    add_parsers(sub)
+
+def _cmd_console(args: Any) -> int:
+    from console.app import ConsoleApp
+    from robot_bridge.cell_config import CellConfig
+
+    cell = CellConfig.load(args.cell)
+    extra = []
+    for cand in (Path("../shared/data/suction_fcn_demo"), Path("shared/data/suction_fcn_demo")):
+        if cand.is_dir():
+            extra.append(str(cand))
+            break
+    app = ConsoleApp(
+        args.scene,
+        cell,
+        args.host,
+        args.port,
+        embedded_sim=not args.no_sim,
+        audit_path=args.audit,
+        extra_sources=extra,
+        live=args.live,
+        camera_hz=args.camera_hz,
+        planner=args.planner,
+    )
+    print(
+        f"multicup console on http://{args.host}:{args.port}  (scene {app.scene.name}, cell "
+        f"{cell.name}, audit {app.audit.path}); Ctrl-C to stop",
+        flush=True,
+    )
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        app.close()
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run(build_parser([bridge_parsers, console_parsers]), argv)
+    return run(build_parser([bridge_parsers, add_console_parser]), argv)
 
 
 if __name__ == "__main__":

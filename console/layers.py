@@ -1,83 +1,49 @@
 """The 3D layers: what the planner saw and decided, drawn in viser in the robot base frame.
 
 The planner works in the camera frame; everything here is mapped by the cell's camera-to-base
-transform so that the tote, the arm and the grasps share one z-up world.
+transform so that the tote, the arm and the grasps share one z-up world. The shapes and
+colours are in :mod:`console.geometry` (re-exported here).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
+from console.geometry import (
+    affordance_colors,
+    circle_segments,
+    disc_mesh,
+    geometry_mesh,
+    icosphere,
+    seal_colors,
+    unit_box,
+    wxyz,
+)
 from planner import Gripper, PlanResult, Scene
 from planner.normal_check import cup_centers
 from planner.points import point_map
 from robot_bridge.cell_config import CellConfig
 
+__all__ = [
+    "FAILED",
+    "LAYERS",
+    "OFF",
+    "ON",
+    "Layers",
+    "affordance_colors",
+    "circle_segments",
+    "disc_mesh",
+    "seal_colors",
+    "wxyz",
+]
+
 LAYERS = ("points", "voxels", "kernel hits", "dropped", "candidates", "selected", "arm", "bin")
 ON = (40, 200, 90)
 OFF = (150, 150, 150)
 FAILED = (230, 40, 40)
-
-
-def wxyz(rotation: np.ndarray) -> np.ndarray:
-    x, y, z, w = Rotation.from_matrix(rotation).as_quat()
-    return np.array([w, x, y, z])
-
-
-def affordance_colors(a: np.ndarray) -> np.ndarray:
-    """Affordance in [0, 1] -> (N, 3) uint8: dark blue (0) through cyan and yellow to red (1)."""
-    stops = np.array([[30, 40, 110], [40, 170, 220], [250, 220, 60], [220, 40, 30]], float)
-    t = np.clip(a, 0, 1) * (len(stops) - 1)
-    i = np.minimum(t.astype(int), len(stops) - 2)
-    f = (t - i)[:, None]
-    return ((1 - f) * stops[i] + f * stops[i + 1]).astype(np.uint8)
-
-
-def seal_colors(seal: np.ndarray) -> np.ndarray:
-    """Seal estimate in [0, 1] -> (N, 3) uint8: red (0) through yellow (0.5, the threshold) to
-    green (1)."""
-    stops = np.array([[220, 40, 30], [245, 200, 40], [40, 200, 90]], float)
-    t = np.clip(np.asarray(seal, float), 0, 1) * (len(stops) - 1)
-    i = np.minimum(t.astype(int), len(stops) - 2)
-    f = (t - i)[:, None]
-    return ((1 - f) * stops[i] + f * stops[i + 1]).astype(np.uint8)
-
-
-def disc_mesh(
-    center: np.ndarray, axis: np.ndarray, radius: float, n: int = 24
-) -> tuple[np.ndarray, np.ndarray]:
-    """A filled disc, (n + 1, 3) float32 vertices and (n, 3) uint32 faces (double-sided use)."""
-    a = axis / np.linalg.norm(axis)
-    u = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
-    u /= np.linalg.norm(u)
-    v = np.cross(a, u)
-    ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
-    rim = center + radius * (np.cos(ang)[:, None] * u + np.sin(ang)[:, None] * v)
-    verts = np.concatenate([center[None], rim]).astype(np.float32)
-    k = np.arange(n)
-    faces = np.stack([np.zeros(n, int), 1 + k, 1 + (k + 1) % n], axis=1).astype(np.uint32)
-    return verts, faces
-
-
-def circle_segments(
-    centers: np.ndarray, normals: np.ndarray, radius: float, n: int = 20
-) -> np.ndarray:
-    """Cup rims: (k, 3) centres and (k, 3) axes -> (k * n, 2, 3) line segments."""
-    out = []
-    ang = np.linspace(0, 2 * np.pi, n + 1)
-    for c, a in zip(centers, normals, strict=True):
-        a = a / np.linalg.norm(a)
-        u = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
-        u /= np.linalg.norm(u)
-        v = np.cross(a, u)
-        pts = c + radius * (np.cos(ang)[:, None] * u + np.sin(ang)[:, None] * v)
-        out.append(np.stack([pts[:-1], pts[1:]], axis=1))
-    return np.concatenate(out) if out else np.zeros((0, 2, 3))
 
 
 class Layers:
@@ -110,6 +76,15 @@ class Layers:
     def _add(self, layer: str, handle: Any) -> None:
         handle.visible = self.visible[layer]
         self.handles[layer].append(handle)
+
+    def _add_points(
+        self, layer: str, name: str, points: np.ndarray, colors: Any, size: float
+    ) -> None:
+        """A point cloud on ``layer``: (N, 3) metres, base frame; (N, 3) uint8 or one colour."""
+        self._add(
+            layer,
+            self.api.add_point_cloud(name, points.astype(np.float32), colors, point_size=size),
+        )
 
     def set_visible(self, layer: str, on: bool) -> None:
         self.visible[layer] = on
@@ -164,12 +139,7 @@ class Layers:
             cols[low] = (scene.color[::stride, ::stride][valid][low] * 0.6).astype(np.uint8)
         else:
             cols[low] = (185, 185, 185)
-        self._add(
-            "points",
-            self.api.add_point_cloud(
-                "/points", pts.astype(np.float32), cols, point_size=0.003 * stride / 2
-            ),
-        )
+        self._add_points("points", "/points", pts, cols, 0.003 * stride / 2)
 
     def draw_plan(
         self, result: PlanResult, gripper: Gripper, hits_orientation: int | None = None
@@ -180,7 +150,7 @@ class Layers:
         grid = art.grid
         if grid is not None and grid.n_occupied:
             size = grid.voxel_size
-            box_v, box_f = _unit_box()
+            box_v, box_f = unit_box()
             centers = self.to_base(grid.centers(grid.occupied))
             q = np.tile(wxyz(self.T[:3, :3]), (len(centers), 1))
             self._add(
@@ -208,15 +178,7 @@ class Layers:
                 cols = np.array(
                     [[250, 220, 60], [250, 140, 40], [230, 60, 60], [160, 40, 160]], np.uint8
                 )[np.clip(counts - 2, 0, 3)]
-                self._add(
-                    "kernel hits",
-                    self.api.add_point_cloud(
-                        "/kernel_hits",
-                        pos.astype(np.float32),
-                        cols,
-                        point_size=grid.voxel_size * 0.5,
-                    ),
-                )
+                self._add_points("kernel hits", "/kernel_hits", pos, cols, grid.voxel_size * 0.5)
             checked = art.checked
             if checked is not None:
                 bad = ~checked.passed
@@ -228,15 +190,7 @@ class Layers:
                     failed = cup_centers(rot, tcp, gripper.cup_positions)[checked.cup_failed[bad]]
                     if len(failed):
                         dropped = np.concatenate([dropped, self.to_base(failed)])
-                    self._add(
-                        "dropped",
-                        self.api.add_point_cloud(
-                            "/dropped",
-                            dropped.astype(np.float32),
-                            FAILED,
-                            point_size=grid.voxel_size * 0.5,
-                        ),
-                    )
+                    self._add_points("dropped", "/dropped", dropped, FAILED, grid.voxel_size * 0.5)
         self.draw_candidates(result, gripper)
 
     def draw_candidates(self, result: PlanResult, gripper: Gripper) -> None:
@@ -269,7 +223,7 @@ class Layers:
                 thickness_units="screen",
             ),
         )
-        ico_v, ico_f = _icosphere()
+        ico_v, ico_f = icosphere()
         handle = self.api.add_batched_meshes_simple(
             "/candidates/tcp",
             ico_v * 0.006,
@@ -379,7 +333,7 @@ class Layers:
             )[:2]
             self._arm_model = (model, model.createData(), geom, pin.GeometryData(geom))
             for k, go in enumerate(geom.geometryObjects):
-                mesh: Any = _geometry_mesh(go)
+                mesh: Any = geometry_mesh(go)
                 if mesh is None:
                     continue
                 mesh.visual.face_colors = (200, 205, 215, 255)
@@ -392,51 +346,3 @@ class Layers:
             M = gdata.oMg[k]
             h.position = M.translation
             h.wxyz = wxyz(M.rotation)
-
-
-def _geometry_mesh(go: Any) -> Any:
-    """A trimesh for a Pinocchio geometry object: its mesh file, or its coal primitive."""
-    import trimesh
-
-    if Path(go.meshPath).is_file():
-        return trimesh.load(go.meshPath, force="mesh")
-    geom = go.geometry
-    kind = type(geom).__name__
-    if kind == "Box":
-        return trimesh.creation.box(extents=2 * np.asarray(geom.halfSide))
-    if kind == "Cylinder":
-        return trimesh.creation.cylinder(radius=geom.radius, height=2 * geom.halfLength)
-    if kind == "Sphere":
-        return trimesh.creation.icosphere(radius=geom.radius)
-    return None
-
-
-def _unit_box() -> tuple[np.ndarray, np.ndarray]:
-    v = np.array(
-        [[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)], np.float32
-    )
-    f = np.array(
-        [
-            [0, 1, 3],
-            [0, 3, 2],
-            [4, 6, 7],
-            [4, 7, 5],
-            [0, 4, 5],
-            [0, 5, 1],
-            [2, 3, 7],
-            [2, 7, 6],
-            [0, 2, 6],
-            [0, 6, 4],
-            [1, 5, 7],
-            [1, 7, 3],
-        ],
-        np.uint32,
-    )
-    return v, f
-
-
-def _icosphere() -> tuple[np.ndarray, np.ndarray]:
-    import trimesh
-
-    s = trimesh.creation.icosphere(subdivisions=1)
-    return s.vertices.astype(np.float32), s.faces.astype(np.uint32)

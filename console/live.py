@@ -9,6 +9,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from console.latest import Newest
 from robot_bridge.frames import DepthFrame, FrameError, decode_frame
 from robot_bridge.keys import Keys
 
@@ -33,30 +34,18 @@ class FrameFeed:
         self.malformed = 0
         self.dropped = 0
         self.last_error = ""
-        self._raw: bytes | None = None
-        self._cv = threading.Condition()
-        self._closed = False
+        self._raws: Newest[bytes] = Newest()
         self._sub = session.declare_subscriber(Keys(cell).camera_depth, self._on_sample)
         self._thread = threading.Thread(target=self._run, name="frame feed", daemon=True)
         self._thread.start()
 
     def _on_sample(self, sample: Any) -> None:
-        with self._cv:
-            if self._raw is not None:
-                self.dropped += 1
-            self._raw = sample.payload.to_bytes()
-            self.received += 1
-            self._cv.notify()
+        self.received += 1
+        if self._raws.put(sample.payload.to_bytes()):
+            self.dropped += 1
 
     def _run(self) -> None:
-        while True:
-            with self._cv:
-                while self._raw is None and not self._closed:
-                    self._cv.wait()
-                if self._closed:
-                    return
-                raw, self._raw = self._raw, None
-            assert raw is not None
+        while (raw := self._raws.take()) is not None:
             try:
                 frame = decode_frame(raw)
             except FrameError as exc:
@@ -75,9 +64,7 @@ class FrameFeed:
         return None if f is None else time.time() - f.ts
 
     def close(self) -> None:
-        with self._cv:
-            self._closed = True
-            self._cv.notify()
+        self._raws.close()
         try:
             self._sub.undeclare()
         except Exception:

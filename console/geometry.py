@@ -1,0 +1,124 @@
+"""Shapes and colours the 3D layers are drawn with: pure numpy (and trimesh for meshes), no
+viser, so that each can be checked on its own."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+AFFORDANCE_STOPS = np.array([[30, 40, 110], [40, 170, 220], [250, 220, 60], [220, 40, 30]], float)
+SEAL_STOPS = np.array([[220, 40, 30], [245, 200, 40], [40, 200, 90]], float)
+
+
+def wxyz(rotation: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation -> (4,) quaternion w, x, y, z (viser's convention)."""
+    x, y, z, w = Rotation.from_matrix(rotation).as_quat()
+    return np.array([w, x, y, z])
+
+
+def ramp(values: np.ndarray, stops: np.ndarray) -> np.ndarray:
+    """(N,) values in [0, 1] -> (N, 3) uint8, linear between the (k, 3) colour ``stops``
+    spaced evenly over [0, 1] (values outside are clipped)."""
+    t = np.clip(np.asarray(values, float), 0, 1) * (len(stops) - 1)
+    i = np.minimum(t.astype(int), len(stops) - 2)
+    f = (t - i)[:, None]
+    return ((1 - f) * stops[i] + f * stops[i + 1]).astype(np.uint8)
+
+
+def affordance_colors(a: np.ndarray) -> np.ndarray:
+    """Affordance in [0, 1] -> (N, 3) uint8: dark blue (0) through cyan and yellow to red (1)."""
+    return ramp(a, AFFORDANCE_STOPS)
+
+
+def seal_colors(seal: np.ndarray) -> np.ndarray:
+    """Seal estimate in [0, 1] -> (N, 3) uint8: red (0) through yellow (0.5, the threshold) to
+    green (1)."""
+    return ramp(seal, SEAL_STOPS)
+
+
+def disc_basis(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit (3,) vectors that span the plane normal to ``axis`` (any length)."""
+    a = axis / np.linalg.norm(axis)
+    u = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
+    u /= np.linalg.norm(u)
+    return u, np.cross(a, u)
+
+
+def disc_mesh(
+    center: np.ndarray, axis: np.ndarray, radius: float, n: int = 24
+) -> tuple[np.ndarray, np.ndarray]:
+    """A filled disc, (n + 1, 3) float32 vertices and (n, 3) uint32 faces (double-sided use)."""
+    u, v = disc_basis(axis)
+    ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    rim = center + radius * (np.cos(ang)[:, None] * u + np.sin(ang)[:, None] * v)
+    verts = np.concatenate([center[None], rim]).astype(np.float32)
+    k = np.arange(n)
+    faces = np.stack([np.zeros(n, int), 1 + k, 1 + (k + 1) % n], axis=1).astype(np.uint32)
+    return verts, faces
+
+
+def circle_segments(
+    centers: np.ndarray, normals: np.ndarray, radius: float, n: int = 20
+) -> np.ndarray:
+    """Cup rims: (k, 3) centres and (k, 3) axes -> (k * n, 2, 3) line segments."""
+    out = []
+    ang = np.linspace(0, 2 * np.pi, n + 1)
+    for c, a in zip(centers, normals, strict=True):
+        u, v = disc_basis(a)
+        pts = c + radius * (np.cos(ang)[:, None] * u + np.sin(ang)[:, None] * v)
+        out.append(np.stack([pts[:-1], pts[1:]], axis=1))
+    return np.concatenate(out) if out else np.zeros((0, 2, 3))
+
+
+def unit_box() -> tuple[np.ndarray, np.ndarray]:
+    """A unit cube around the origin: (8, 3) float32 vertices, (12, 3) uint32 faces."""
+    v = np.array(
+        [[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)], np.float32
+    )
+    f = np.array(
+        [
+            [0, 1, 3],
+            [0, 3, 2],
+            [4, 6, 7],
+            [4, 7, 5],
+            [0, 4, 5],
+            [0, 5, 1],
+            [2, 3, 7],
+            [2, 7, 6],
+            [0, 2, 6],
+            [0, 6, 4],
+            [1, 5, 7],
+            [1, 7, 3],
+        ],
+        np.uint32,
+    )
+    return v, f
+
+
+def icosphere() -> tuple[np.ndarray, np.ndarray]:
+    """A unit sphere, one subdivision: float32 vertices and uint32 faces."""
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=1)
+    return s.vertices.astype(np.float32), s.faces.astype(np.uint32)
+
+
+def geometry_mesh(go: Any) -> Any:
+    """A trimesh for a Pinocchio geometry object: its mesh file, or its coal primitive (None
+    for a kind not drawn)."""
+    import trimesh
+
+    if Path(go.meshPath).is_file():
+        return trimesh.load(go.meshPath, force="mesh")
+    geom = go.geometry
+    kind = type(geom).__name__
+    if kind == "Box":
+        return trimesh.creation.box(extents=2 * np.asarray(geom.halfSide))
+    if kind == "Cylinder":
+        return trimesh.creation.cylinder(radius=geom.radius, height=2 * geom.halfLength)
+    if kind == "Sphere":
+        return trimesh.creation.icosphere(radius=geom.radius)
+    return None

@@ -1,0 +1,262 @@
+"""The operator session's planning: what is planned (scene, live frame, affordance map,
+gripper, parameters), the plan on screen and its selection.
+
+Every change here is the holder's (a watcher's raises :class:`~console.control.ControlError`
+and changes nothing) and re-plans at once, off the UI thread; a newer request supersedes an
+older one. A failed plan is shown and blocks approval until a plan succeeds.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from typing import Any
+
+import numpy as np
+
+from console.plan_view import PlanView, Selection, session_name
+from console.scene_loading import load_source
+from console.session_core import SessionCore, same_config
+from console.worker import PlanJob
+from planner import Gripper, MulticupError, PlannerConfig, PlanResult, Scene
+from planner.scene_sources import read_upload
+
+AUTO_LOOKAHEAD = 20
+"""Auto mode and the first selection look for a reachable grasp among this many."""
+
+
+class PlanningSession(SessionCore):
+    """Planning and selection on top of :class:`~console.session_core.SessionCore`."""
+
+    AFFORDANCES = ("scene", "analytic", "learned")
+
+    def start(self) -> None:
+        """Plan the first scene (non-blocking)."""
+        self.replan()
+
+    # -- planning --------------------------------------------------------------------------
+    def replan(self) -> int:
+        """Ask for a new plan with the current scene, gripper and parameters (non-blocking);
+        returns the request's sequence number."""
+        with self._lock:
+            return self.worker.submit(
+                self.scene,
+                self.gripper,
+                self.config,
+                scene_id=self.scene_id,
+                frame=self.frame,
+                frame_scene=self.frame is not None and self.affordance == "scene",
+                trajectory_cost=self.reach.joint_cost(self.bridge.current_q()),
+            )
+
+    def set_frame(self, frame: Any) -> int:
+        """Live mode: a new camera frame (:class:`robot_bridge.frames.DepthFrame`) becomes the
+        scene and is planned at once; a newer frame supersedes a plan still running."""
+        from robot_bridge.frames import scene_from_frame
+
+        scene = scene_from_frame(frame)
+        with self._lock:
+            self.base_scene = scene
+            scene = self._with_affordance(scene)
+            self.live = True
+            self.worker.drop_finished_superseded = False
+            self.frame = frame
+            self.scene = scene
+            self.scene_id = f"{frame.cell or self.cell.name}-frame-{frame.frame_id}"
+            return self.replan()
+
+    def request_replan(self, client: int) -> int:
+        """Re-plan pressed."""
+        self.arbiter.check(client, "re-plan")
+        return self.replan()
+
+    def set_config(self, client: int, config: PlannerConfig) -> bool:
+        """New planner parameters from the holder; re-plans when they differ (True)."""
+        if same_config(config, self.config):
+            return False
+        self.arbiter.check(client, "change the planner parameters")
+        self.config = config
+        self.listener.state_changed()
+        self.replan()
+        return True
+
+    def _on_plan(
+        self, job: PlanJob, result: PlanResult | None, error: Exception | None, ms: float
+    ) -> None:
+        if error is not None:
+            msg = (
+                str(error)
+                if isinstance(error, MulticupError)
+                else f"{type(error).__name__}: {error}"
+            )
+            self.plan_error = msg
+            self._tell(None, "Planning failed", msg)
+            self.listener.plan_failed(msg)
+            self._stop_auto(f"planning failed: {msg}")
+            self.listener.state_changed()
+            return
+        assert result is not None
+        t0 = time.perf_counter()
+        plan_id = uuid.uuid4().hex
+        self.audit.append(
+            "plan",
+            {
+                "scene_id": job.scene_id,
+                "gripper": job.gripper.name,
+                "kind": result.kind,
+                "n_grasps": result.ranked.count if result.ranked else 0,
+                "reason": result.reason,
+                "best": result.best.to_dict() if result.best else None,
+                "total_ms": result.total_ms,
+            },
+            plan_id=plan_id,
+        )
+        frame = job.frame
+        view = PlanView(
+            result,
+            plan_id,
+            job.scene_id,
+            job.gripper,
+            plan_ms=ms,
+            frame_id=None if frame is None else frame.frame_id,
+            frame_ts=None if frame is None else frame.ts,
+        )
+        view.selected = self._first_reachable(view)
+        with self._lock:
+            self.view = view
+            self.plan_error = ""
+        self.listener.plan_ready(view, job)
+        self._select(view.selected)
+        view.draw_ms = (time.perf_counter() - t0) * 1000
+        self.plan_times.append(ms + view.draw_ms)
+        self.listener.plan_timed(view)
+
+    def _first_reachable(self, view: PlanView, limit: int = AUTO_LOOKAHEAD) -> int:
+        """Index of the best grasp the arm can reach among the first ``limit`` (0 if none):
+        the ranked order is kept, unreachable ones are only skipped."""
+        q = self.bridge.current_q()
+        for i in range(min(limit, view.count)):
+            if self.reach.check(view.grasp(i), q).reachable:
+                return i
+        return 0
+
+    # -- selection -------------------------------------------------------------------------
+    def select(self, client: int, index: int) -> Selection | None:
+        """The holder selects a ranked grasp (Next/Previous, Grasp #, a click in 3D)."""
+        self.arbiter.check(client, "select a grasp")
+        return self._select(index)
+
+    def _select(self, index: int) -> Selection | None:
+        with self._lock:
+            v = self.view
+            if v is None or v.count == 0:
+                if v is not None:
+                    self.listener.selection_changed(v, None)
+                return None
+            v.selected = int(np.clip(index, 0, v.count - 1))
+            g = v.grasp(v.selected)
+        reach = self.reach.check(g, self.bridge.current_q())
+        v.notes[v.selected] = "ok" if reach.reachable else "unreachable"
+        sel = Selection(v.selected, v.count, g, reach)
+        self.listener.selection_changed(v, sel)
+        return sel
+
+    # -- scene, affordance map and gripper -----------------------------------------------------
+    def set_scene_source(self, client: int, source: str) -> None:
+        """The holder switches the scene (a built-in, generated, file or uploaded one)."""
+        if source == self.source:
+            return
+        self.arbiter.check(client, "switch the scene")
+        self._check_not_live("switch the scene")
+        self._check_idle("switch the scene")
+        if source in self.uploads:
+            scene, bin_sim = self.uploads[source], None
+        else:
+            scene, bin_sim = load_source(source)
+        self.bin_sim = bin_sim
+        self._set_scene(scene, source, client)
+
+    def upload(self, client: int, name: str, data: bytes) -> Scene:
+        """The holder uploads a ``.npz`` scene or a zipped Suction FCN folder."""
+        self.arbiter.check(client, "upload a scene")
+        self._check_not_live("upload a scene")
+        self._check_idle("upload a scene")
+        scene = read_upload(name, data)
+        label = f"upload:{name}"
+        self.uploads[label] = scene
+        if label not in self.sources:
+            self.sources.append(label)
+        self.bin_sim = None
+        self._set_scene(scene, label, client)
+        return scene
+
+    def _check_not_live(self, action: str) -> None:
+        if self.live:
+            raise MulticupError(
+                f"{action}: refused, the console is live (the scene is the camera's newest "
+                "frame); start it without --live to plan stored scenes"
+            )
+
+    def _with_affordance(self, scene: Scene) -> Scene:
+        from planner.scene_sources import apply_affordance
+
+        name = None if self.affordance == "scene" else self.affordance
+        return apply_affordance(scene, name, self.gripper.cup_radius)
+
+    def set_affordance(self, client: int, name: str) -> None:
+        """The holder chooses the map to plan on: the scene's own, the depth-only analytic
+        estimate or the learned one (:mod:`planner.affordance_net`); re-plans."""
+        if name == self.affordance:
+            return
+        if name not in self.AFFORDANCES:
+            raise MulticupError(f"affordance: found {name!r}, expected one of {self.AFFORDANCES}")
+        self.arbiter.check(client, "change the affordance map")
+        self._check_idle("change the affordance map")
+        with self._lock:
+            self.affordance = name
+            self.scene = self._with_affordance(self.base_scene)
+            self.scene_id = self._new_scene_id(self.scene)
+        self.audit.append(
+            "state", {"what": "affordance", "map": name}, session=session_name(client)
+        )
+        self.listener.state_changed()
+        self.replan()
+
+    def _set_scene(self, scene: Scene, label: str, client: int) -> None:
+        self.base_scene = scene
+        scene = self._with_affordance(scene)
+        self.scene = scene
+        self.source = label
+        self.scene_id = self._new_scene_id(scene)
+        if self.sim is not None:
+            self.sim.valve.set_scene(scene)
+        self.audit.append(
+            "state",
+            {"what": "scene", "source": label, "scene_id": self.scene_id},
+            session=session_name(client),
+        )
+        self.listener.state_changed()
+        self.replan()
+
+    def set_gripper(self, client: int, name: str) -> None:
+        """The holder mounts another gripper: refused while a cycle runs or a part is held;
+        otherwise the bridge, the simulated cell, the reachability check and the planner all
+        use it from now on."""
+        if name == self.gripper.name:
+            return
+        self.arbiter.check(client, "change the gripper")
+        self._check_idle("change the gripper")
+        gripper = Gripper.load(name)
+        with self._lock:
+            self.bridge.set_gripper(gripper)  # refuses (BridgeError) if it is not idle
+            if self.sim is not None:
+                self.sim.set_gripper(gripper)
+            self.cell = self.cell.with_gripper(gripper)
+            from robot_bridge.reachability import Reachability
+
+            self.reach = Reachability(self.cell)
+        self.audit.append(
+            "state", {"what": "gripper", "gripper": name}, session=session_name(client)
+        )
+        self.listener.state_changed()
+        self.replan()
