@@ -15,7 +15,11 @@ Reply::
 
 ``best``, ``grasps``, ``trace``, ``kind``, ``n_grasps`` and ``gripper`` are exactly as ``multicup
 plan --json`` writes them; ``reason`` is the planner's why-line when ``ok`` and what was wrong
-with the request when not.
+with the request when not. Two optional fields, which older clients ignore: ``contact``
+(``{"seal": [[...]], "lip_height_m": [[...]]}``, the contact stage's per-cup seal estimate and
+lip height, row for row with ``grasps``; absent when the stage did not run) so that a console
+can draw the contact discs, and ``frame_unknown: true`` on the rejection of a request that
+named a frame this worker does not hold (send the frame along instead).
 
 Exactly once: a worker claims a request id in a record shared by the cell's workers (SQLite in
 the state directory) before planning, and stores the reply; a repeat is answered from the
@@ -38,6 +42,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from robot_bridge.cell_config import CellConfig
 from robot_bridge.command_record import default_state_dir
 from robot_bridge.errors import BridgeError, MessageError
@@ -49,6 +55,10 @@ from robot_bridge.zenoh_session import open_session
 
 MAX_GRASPS = 200
 FRAMES_KEPT = 8
+
+
+class UnknownFrameError(MessageError):
+    """A request named a frame this worker has not seen (or no longer keeps)."""
 
 
 @dataclass(frozen=True)
@@ -116,6 +126,20 @@ def error_reply(rid: str | None, reason: str, worker: str, frame_id: str = "") -
         "grasps": [],
         "trace": [],
     }
+
+
+def contact_rows(artifacts: Any, max_grasps: int) -> dict[str, Any] | None:
+    """The reply's optional ``contact`` field: the first ``max_grasps`` rows of the contact
+    stage's (C, n) seal estimates (0..1) and lip heights (metres), or None without the stage."""
+    contact = getattr(artifacts, "contact", None)
+    if contact is None:
+        return None
+
+    def rows(a: Any) -> Any:
+        a = np.asarray(a, dtype=float)[:max_grasps]
+        return np.where(np.isfinite(a), a, 0.0).tolist()  # strict JSON: no NaN
+
+    return {"seal": rows(contact.seal), "lip_height_m": rows(contact.lip_height)}
 
 
 class PlanRecord:
@@ -252,7 +276,7 @@ class PlannerWorker:
         fid = self.latest(cell) if frame_id == "latest" else frame_id
         raw = self.frame_bytes(fid, cell)
         if raw is None:
-            raise MessageError(
+            raise UnknownFrameError(
                 f"frame {frame_id!r}: not seen by worker {self.name} (it keeps the last "
                 f"{FRAMES_KEPT} frames of {Keys(cell).camera_depth}); send the frame along or "
                 "ask for 'latest'"
@@ -335,9 +359,14 @@ class PlannerWorker:
             t0 = time.perf_counter()
             result = plan(scene, gripper, config)
             ms = (time.perf_counter() - t0) * 1000
+        except UnknownFrameError as exc:
+            return {**error_reply(req.id, str(exc), self.name, frame_id), "frame_unknown": True}
         except (MulticupError, TypeError, ValueError) as exc:
             return error_reply(req.id, str(exc), self.name, frame_id)
         body = result.to_dict(max_grasps=req.max_grasps)
+        contact = contact_rows(result.artifacts, req.max_grasps)
+        if contact is not None:
+            body["contact"] = contact
         return {
             "v": 1,
             "type": "plan_reply",
@@ -399,12 +428,21 @@ class PlannerClient:
         retries: int = 2,
         request_id: str | None = None,
         max_grasps: int = 20,
+        require_workers: bool = False,
     ) -> dict[str, Any]:
         """The ``plan_reply`` dict; raises :class:`BridgeError` when no worker answered after
-        ``retries`` retries (each with the same request id, so none is planned twice)."""
+        ``retries`` retries (each with the same request id, so none is planned twice), and at
+        once with ``require_workers`` when no worker's liveliness token is there."""
         req = PlanRequest(request_id or new_id(), frame_id, gripper, config or {}, max_grasps)
         payload = req.to_json()
-        live = self.workers() if self.balance else []
+        live = self.workers() if self.balance or require_workers else []
+        if require_workers and not live:
+            cell = self.keys.cell
+            raise BridgeError(
+                f"planner service: no planner worker is alive for cell {cell!r} (no "
+                f"{self.keys.alive_planner('*')} token); start one with `multicup planner "
+                f"serve --cell {cell}`"
+            )
         for _ in range(retries + 1):
             kwargs: dict[str, Any] = {"payload": payload, "timeout": timeout}
             if frame is not None:

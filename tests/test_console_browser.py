@@ -89,6 +89,14 @@ def take_control(page: Any, app: Any) -> int:
     return int(app.arbiter.state.holder)
 
 
+def holder_and_watcher(browser: Any, app: Any) -> tuple[Any, Any, int]:
+    """On a fresh large box: two pages, the first holding control (its client id last)."""
+    use_scene(app, "builtin:large_box")
+    holder = open_page(browser, app)
+    watcher = open_page(browser, app)
+    return holder, watcher, take_control(holder, app)
+
+
 def red_pixels(page: Any) -> int:
     """Pixels of the affordance colour for 1.0 (the boxes' tops) in the 3D canvas."""
     from io import BytesIO
@@ -169,10 +177,7 @@ def test_approve_opens_exactly_the_active_cups(browser: Any, app: Any) -> None:
 def test_a_watchers_next_and_grasp_number_leave_the_holders_selection(
     browser: Any, app: Any
 ) -> None:
-    use_scene(app, "builtin:large_box")
-    holder = open_page(browser, app)
-    watcher = open_page(browser, app)
-    holder_id = take_control(holder, app)
+    holder, watcher, holder_id = holder_and_watcher(browser, app)
     chosen = 2
     field = holder.get_by_label("Grasp #")
     field.fill(str(chosen + 1))
@@ -208,10 +213,7 @@ def test_a_watchers_next_and_grasp_number_leave_the_holders_selection(
 def test_closing_the_holders_page_stops_auto_mode_before_the_next_pick(
     browser: Any, app: Any
 ) -> None:
-    use_scene(app, "builtin:large_box")
-    holder = open_page(browser, app)
-    watcher = open_page(browser, app)
-    holder_id = take_control(holder, app)
+    holder, watcher, holder_id = holder_and_watcher(browser, app)
     fast = app.bridge.cell
     app.bridge.cell = replace(fast, joint_speed=1.0)  # a pick long enough to close the page in
     seen = len(app.audit.events(kind="approval"))

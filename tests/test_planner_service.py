@@ -84,12 +84,16 @@ def wait_frame(worker: PlannerWorker, timeout: float = 5.0) -> str:
     return worker.latest_frame_id
 
 
-def test_a_published_frame_is_planned_like_in_process(cell_with_camera) -> None:  # type: ignore[no-untyped-def]
+def one_worker(cell_with_camera) -> tuple[PlannerWorker, PlannerClient, str]:  # type: ignore[no-untyped-def]
+    """Worker w1 on the cell, once it has a frame; a client; the newest frame id."""
     cell, _sim, session, workers = cell_with_camera
     w = PlannerWorker(cell, "w1")
     workers.append(w)
-    fid = wait_frame(w)
-    client = PlannerClient(session, cell.name)
+    return w, PlannerClient(session, cell.name), wait_frame(w)
+
+
+def test_a_published_frame_is_planned_like_in_process(cell_with_camera) -> None:  # type: ignore[no-untyped-def]
+    w, client, fid = one_worker(cell_with_camera)
     assert client.workers() == ["w1"]
     reply = client.plan(frame_id=fid, gripper="two_cup", config={"nms": True}, timeout=20.0)
     assert reply["ok"], reply["reason"]
@@ -104,11 +108,7 @@ def test_a_published_frame_is_planned_like_in_process(cell_with_camera) -> None:
 
 
 def test_a_repeated_request_id_is_answered_from_the_record(cell_with_camera) -> None:  # type: ignore[no-untyped-def]
-    cell, _sim, session, workers = cell_with_camera
-    w = PlannerWorker(cell, "w1")
-    workers.append(w)
-    wait_frame(w)
-    client = PlannerClient(session, cell.name)
+    w, client, _fid = one_worker(cell_with_camera)
     a = client.plan(request_id="req-1", timeout=20.0)
     b = client.plan(request_id="req-1", timeout=20.0)
     assert a["ok"] and b["ok"] and not a["duplicate"] and b["duplicate"]
@@ -116,11 +116,8 @@ def test_a_repeated_request_id_is_answered_from_the_record(cell_with_camera) -> 
 
 
 def test_bad_requests_get_a_clear_rejection(cell_with_camera) -> None:  # type: ignore[no-untyped-def]
-    cell, _sim, session, workers = cell_with_camera
-    w = PlannerWorker(cell, "w1")
-    workers.append(w)
-    wait_frame(w)
-    client = PlannerClient(session, cell.name)
+    cell, _sim, session, _workers = cell_with_camera
+    w, client, _fid = one_worker(cell_with_camera)
     r = client.plan(gripper="no_such_gripper", timeout=10.0)
     assert not r["ok"] and "no_such_gripper" in r["reason"]
     r = client.plan(config={"voxel_size": -1.0}, timeout=10.0)
