@@ -25,6 +25,7 @@ from planner.scenes import builtin_scene
 from robot_bridge.audit import AuditLog
 from robot_bridge.bridge import Bridge
 from robot_bridge.cell_config import CellConfig
+from robot_bridge.command_query import ask
 from robot_bridge.messages import ValveCommand, new_id
 from robot_bridge.sim import SimCell
 from robot_bridge.zenoh_session import free_loopback_port
@@ -58,7 +59,16 @@ def main() -> int:
             t0 = time.perf_counter()
             bridge.approve(grasp, f"plan-{i}", "scene", "bench")
             cmd = ValveCommand(new_id(), f"plan-{i}", "scene", "bench", {"0": "off", "1": "off"})
-            bridge._command(bridge.keys.valve_cmd, cmd, 2.0, "valve", f"plan-{i}", "bench")
+            ask(
+                bridge.session,
+                bridge.audit,
+                bridge.keys.valve_cmd,
+                cmd,
+                2.0,
+                "valve",
+                f"plan-{i}",
+                "bench",
+            )
             approval_ms.append((time.perf_counter() - t0) * 1000)
         for _ in range(args.n):
             cmd = ValveCommand(new_id(), "p", "scene", "bench", {})

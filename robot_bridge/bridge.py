@@ -301,31 +301,12 @@ class Bridge(CellInputs):
         seq: Sequence,
         abortable: bool = True,
     ) -> Ack:
-        """Send one command of ``seq`` and wait for its acknowledgement."""
-        return self._command(key, msg, timeout, who, seq.plan_id, seq.session, abortable)
-
-    def _command(
-        self,
-        key: str,
-        msg: Message,
-        timeout: float,
-        who: str,
-        plan_id: str,
-        session: str,
-        abortable: bool = True,
-    ) -> Ack:
-        """Send one command and wait for its acknowledgement (:func:`command_query.ask`),
-        giving up at the timeout or, when ``abortable``, as soon as the cycle is aborted."""
+        """Send one command of ``seq`` and wait for its acknowledgement
+        (:func:`~robot_bridge.command_query.ask`), giving up at the timeout or, when
+        ``abortable``, as soon as the cycle is aborted (e-stop, lost controller)."""
+        abort = self.abort_reason if abortable else None
         return ask(
-            self.session,
-            self.audit,
-            key,
-            msg,
-            timeout,
-            who,
-            plan_id,
-            session,
-            self.abort_reason if abortable else None,
+            self.session, self.audit, key, msg, timeout, who, seq.plan_id, seq.session, abort
         )
 
     def close(self, timeout: float = 5.0) -> None:

@@ -92,6 +92,7 @@ class CycleStoppedError(Exception):
     """Ends a sequence early; the message is the report's reason."""
 
 
+@dataclass(eq=False)
 class Sequence:
     """One run of a list of steps against the bridge's controllers.
 
@@ -99,31 +100,27 @@ class Sequence:
     :class:`CycleStoppedError`. Any other exception also ends the sequence in the safe state
     (its type and message become the reason), so that a bug never leaves valves or the arm in
     an unknown state without a record.
+
+    Attributes:
+        cycle_id, plan_id, scene_id, session: the ids its audit rows and commands carry.
+        kind: "pick", "place held", "release held" or "recovery".
+        on_step, on_step_start: observers of each step's report and start.
+        steps, valves, reach: the reports so far, the last valve state, the reachability used.
+        grasp: a pick's grasp, camera frame (to say where the arm stopped).
     """
 
-    def __init__(
-        self,
-        bridge: Bridge,
-        cycle_id: str,
-        plan_id: str,
-        scene_id: str,
-        session: str,
-        kind: str,
-        on_step: Callable[[StepReport], None] | None = None,
-        on_step_start: Callable[[str], None] | None = None,
-    ) -> None:
-        self.bridge = bridge
-        self.cycle_id = cycle_id
-        self.plan_id = plan_id
-        self.scene_id = scene_id
-        self.session = session
-        self.kind = kind
-        self.on_step = on_step
-        self.on_step_start = on_step_start
-        self.steps: list[StepReport] = []
-        self.valves: dict[str, Any] = {}
-        self.reach: Reach | None = None
-        self.grasp: Grasp | None = None  # a pick's grasp (to say where the arm stopped)
+    bridge: Bridge
+    cycle_id: str
+    plan_id: str
+    scene_id: str
+    session: str
+    kind: str
+    on_step: Callable[[StepReport], None] | None = None
+    on_step_start: Callable[[str], None] | None = None
+    steps: list[StepReport] = field(default_factory=list, init=False)
+    valves: dict[str, Any] = field(default_factory=dict, init=False)
+    reach: Reach | None = field(default=None, init=False)
+    grasp: Grasp | None = field(default=None, init=False)
 
     # -- commands ---------------------------------------------------------------------------
     def arm(self, step_name: str, q: np.ndarray) -> str:
