@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass, field, replace
-from typing import Any
+from dataclasses import replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -12,110 +10,25 @@ from scipy.spatial import cKDTree
 from planner.clustering import Clusters, cluster_points
 from planner.config import PlannerConfig
 from planner.contact import (
-    ContactResult,
-    contact_fallback,
     contact_multi,
-    goal_points,
-    single_rows,
 )
 from planner.engines import Candidates, dense_candidates, sparse_candidates
 from planner.errors import (
-    ConfigError,
-    GripperError,
-    MotionInputError,
     ResourceLimitError,
-    SceneError,
 )
-from planner.fallback import SingleCupCandidates, TrajectoryCost, pose_distance_cost, single_cup
+from planner.fallback import TrajectoryCost
 from planner.gripper import Gripper
 from planner.kernels import check_encodable, half_size, kernel_offsets
 from planner.normal_check import CheckedCandidates, check_normals, cup_centers
 from planner.orientations import Orientations, sample_orientations
-from planner.points import AffordablePoints, affordable_points
+from planner.plan_inputs import check_types, checked_pose
+from planner.points import affordable_points
 from planner.ranking import evaluate, sort_order, suppress
-from planner.result import PlanResult, RankedCandidates, StageTrace, angle_between_deg
+from planner.result import PlanResult, RankedCandidates, angle_between_deg
+from planner.run_context import Clock, PlanArtifacts, RunContext
 from planner.scene import Scene
+from planner.single_stage import finish_single
 from planner.voxel_grid import VoxelGrid, voxelize
-
-
-@dataclass(frozen=True)
-class PlanArtifacts:
-    """Intermediate results kept for the console's layers and for debugging.
-
-    Attributes:
-        points: the affordable points. grid: the voxel grid. orientations: the samples.
-        offsets: (K, n, 3) kernel cup offsets. half_size: h.
-        candidates: kernel hits before the normal check. checked: after it.
-        clusters: the object clusters (None when not reached).
-        single: the single-cup candidates when the fallback ran.
-        contact: the contact stage's per-cup seal estimates and reasons, row for row with the
-            final ranked list (None when the stage did not run).
-    """
-
-    points: AffordablePoints
-    grid: VoxelGrid | None = None
-    orientations: Orientations | None = None
-    offsets: np.ndarray | None = None
-    half_size: int = 0
-    candidates: Candidates | None = None
-    checked: CheckedCandidates | None = None
-    clusters: Clusters | None = None
-    single: SingleCupCandidates | None = None
-    contact: ContactResult | None = None
-
-
-class Clock:
-    """Lap timer for the stage trace: milliseconds since the previous lap."""
-
-    def __init__(self) -> None:
-        self.t = time.perf_counter()
-
-    def lap(self) -> float:
-        now = time.perf_counter()
-        ms = (now - self.t) * 1000.0
-        self.t = now
-        return ms
-
-
-@dataclass
-class RunContext:
-    """One run of :func:`plan`: its inputs, the trace so far, the clock and the artifacts.
-
-    Stages read their inputs from here and add their trace row with :meth:`record`, so that a
-    new stage is one function taking the context rather than another long argument list.
-
-    Attributes:
-        scene, gripper, cfg: the run's inputs.
-        trace: the stages recorded so far, in order.
-        clock: lap timer; each :meth:`record` takes the time since the previous one.
-        artifacts: the intermediate results so far (replaced, never mutated, as stages run).
-    """
-
-    scene: Scene
-    gripper: Gripper
-    cfg: PlannerConfig
-    artifacts: PlanArtifacts
-    trace: list[StageTrace] = field(default_factory=list)
-    clock: Clock = field(default_factory=Clock)
-
-    def record(
-        self, name: str, count_in: int, count_out: int, unit: str, detail: dict[str, Any]
-    ) -> StageTrace:
-        """Append a trace row for the stage that just ended, timed since the previous one."""
-        row = StageTrace(name, count_in, count_out, self.clock.lap(), unit, detail)
-        self.trace.append(row)
-        return row
-
-    def finish(self, ranked: RankedCandidates | None, reason: str) -> PlanResult:
-        return PlanResult(
-            ranked,
-            tuple(self.trace),
-            reason,
-            self.gripper.valve_channels,
-            self.artifacts,
-            self.scene.T_world_camera,
-            self.gripper,
-        )
 
 
 def plan(
@@ -140,9 +53,9 @@ def plan(
     scene has nothing to grasp. Raises :class:`planner.MulticupError` subclasses for bad input.
     """
     cfg = config if config is not None else PlannerConfig()
-    _check_types(scene, gripper, cfg)
+    check_types(scene, gripper, cfg)
     check_encodable(gripper, cfg)
-    _checked_pose(tcp_pose)  # refuse a bad pose even when the fallback is not reached
+    checked_pose(tcp_pose)  # refuse a bad pose even when the fallback is not reached
     clock = Clock()
     pts = affordable_points(scene, cfg)
     ctx = RunContext(scene, gripper, cfg, PlanArtifacts(pts), clock=clock)
@@ -168,7 +81,7 @@ def plan(
         )
     if cfg.mode == "single":
         clusters = _cluster_stage(ctx)
-        return _finish_single(ctx, clusters, tcp_pose, trajectory_cost, SINGLE_MODE_REASON)
+        return finish_single(ctx, clusters, tcp_pose, trajectory_cost, SINGLE_MODE_REASON)
 
     grid, largest = _voxel_stage(ctx)
     orients = _orientation_stage(ctx)
@@ -189,7 +102,7 @@ def plan(
         reason = found.reason
     else:
         reason = _why_no_multi(grid, orients, cands, checked, cfg, largest)
-    return _finish_single(ctx, clusters, tcp_pose, trajectory_cost, reason)
+    return finish_single(ctx, clusters, tcp_pose, trajectory_cost, reason)
 
 
 SINGLE_MODE_REASON = "single-cup mode: multiple cups not tried"
@@ -342,88 +255,6 @@ def _cluster_stage(ctx: RunContext) -> Clusters:
     return clusters
 
 
-def _finish_single(
-    ctx: RunContext,
-    clusters: Clusters,
-    tcp_pose: tuple[np.ndarray, np.ndarray] | None,
-    trajectory_cost: TrajectoryCost | None,
-    reason: str,
-) -> PlanResult:
-    """The single-cup fallback (Stage 9) and its ranked list."""
-    pts, gripper = ctx.artifacts.points, ctx.gripper
-    goal = None
-    if ctx.cfg.contact:
-        # The goal is the best point whose cup seals with a clear cylinder, on its fitted plane.
-        g, goal, found = contact_fallback(
-            pts, ctx.scene.depth, ctx.scene.K, clusters.labels, gripper, ctx.cfg
-        )
-        ctx.record("fallback contact", found["goals_tried"], int(g is not None), "goals", found)
-        if g is None:
-            ctx.record("fallback", 0, 0, "single-cup poses", {"reason": "no goal sealed"})
-            return ctx.finish(
-                None, reason + "; no single-cup fallback: no goal point passed the contact stage"
-            )
-        single = _fallback(goal_points(pts, g, goal), gripper, ctx.cfg, tcp_pose, trajectory_cost)
-        single = replace(single, goal=g) if single is not None else None
-    else:
-        single = _fallback(pts, gripper, ctx.cfg, tcp_pose, trajectory_cost)
-    ctx.artifacts = replace(ctx.artifacts, single=single)
-    if single is None:
-        ctx.record(
-            "fallback",
-            0,
-            0,
-            "single-cup poses",
-            {"reason": "no affordable point has a surface normal"},
-        )
-        return ctx.finish(None, reason + "; no single-cup fallback: no point has a surface normal")
-    n = gripper.n_cups
-    active = np.zeros((single.cup.size, n), dtype=bool)
-    active[np.arange(single.cup.size), single.cup] = True
-    centers = cup_centers(single.rotations, single.positions, gripper.cup_positions)
-    # With the contact stage, the object is the cluster under the cup's disc, not its centre.
-    held = active * goal.label[0, 0] if goal is not None else None
-    n_obj, scores = evaluate(centers, active, clusters, ctx.scene.K, held)
-    angles = np.degrees(
-        np.stack(
-            [
-                np.full(single.cup.size, single.phi),
-                np.full(single.cup.size, single.theta),
-                single.gamma,
-            ],
-            axis=1,
-        )
-    )
-    ranked = RankedCandidates(
-        single.positions,
-        single.rotations,
-        centers,
-        active,
-        n_obj,
-        scores,
-        np.zeros(single.cup.size),
-        angles,
-        "single",
-        gripper.name,
-        gripper.digest,
-    )
-    if goal is not None:
-        ctx.artifacts = replace(ctx.artifacts, contact=single_rows(goal, ranked))
-    ctx.record(
-        "fallback",
-        pts.count,
-        ranked.count,
-        "single-cup poses",
-        {
-            "goal_pixel_row_col": pts.pixels[single.goal].tolist(),
-            "goal_affordance": float(pts.affordance[single.goal]),
-            "best_cup": int(single.cup[0]),
-            "best_cost": float(single.cost[0]),
-        },
-    )
-    return ctx.finish(ranked, reason)
-
-
 def _rank_multi(
     ctx: RunContext,
     checked: CheckedCandidates,
@@ -511,95 +342,6 @@ def _why_no_multi(
         f"{cfg.contact_tolerance * 1000:.1f} mm, {checked.dropped_normal} a cup whose normal "
         f"is more than {cfg.normal_tol_deg:g} deg off the approach"
     )
-
-
-def _fallback(
-    pts: AffordablePoints,
-    gripper: Gripper,
-    cfg: PlannerConfig,
-    tcp_pose: tuple[np.ndarray, np.ndarray] | None,
-    trajectory_cost: TrajectoryCost | None,
-) -> SingleCupCandidates | None:
-    if trajectory_cost is None:
-        p0, r0 = _checked_pose(tcp_pose)
-        trajectory_cost = pose_distance_cost(p0, r0, cfg.fallback_rotation_weight)
-    return single_cup(
-        pts.points,
-        pts.normals,
-        pts.affordance,
-        gripper.cup_positions,
-        cfg.angle_step_deg,
-        _checked_cost(trajectory_cost),
-    )
-
-
-def _check_types(scene: object, gripper: object, cfg: object) -> None:
-    for value, cls, err in (
-        (scene, Scene, SceneError),
-        (gripper, Gripper, GripperError),
-        (cfg, PlannerConfig, ConfigError),
-    ):
-        if not isinstance(value, cls):
-            raise err(f"plan(): found {type(value).__name__}, expected a {cls.__name__}")
-
-
-def _checked_pose(tcp_pose: object) -> tuple[np.ndarray, np.ndarray]:
-    """The caller's TCP pose as finite (3,) metres and a (3, 3) rotation; the camera's if None."""
-    if tcp_pose is None:
-        return np.zeros(3), np.eye(3)
-    pair: Any = tcp_pose
-    try:
-        p0, r0 = pair
-        p = np.asarray(p0, dtype=np.float64)
-        r = np.asarray(r0, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise MotionInputError(
-            f"tcp_pose: found {type(tcp_pose).__name__} ({exc}), expected (position (3,), "
-            "rotation (3, 3))"
-        ) from exc
-    if p.shape != (3,) or r.shape != (3, 3) or not (np.isfinite(p).all() and np.isfinite(r).all()):
-        raise MotionInputError(
-            f"tcp_pose: found shapes {p.shape} and {r.shape}, expected finite (3,) metres "
-            "and a (3, 3) rotation"
-        )
-    if np.abs(p).max() > MAX_TCP_DISTANCE or not np.allclose(r @ r.T, np.eye(3), atol=1e-4):
-        raise MotionInputError(
-            f"tcp_pose: found position {p.tolist()} and a rotation with det "
-            f"{np.linalg.det(r):.3g}, expected metres within {MAX_TCP_DISTANCE:g} of the "
-            "camera and an orthonormal rotation"
-        )
-    return p, r
-
-
-def _checked_cost(cost: TrajectoryCost) -> TrajectoryCost:
-    """The caller's cost, checked: (K,) real numbers, +inf for an unreachable pose, no NaN."""
-
-    def checked(positions: np.ndarray, rotations: np.ndarray) -> np.ndarray:
-        raw = cost(positions, rotations)
-        try:
-            c = np.asarray(raw, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise MotionInputError(
-                f"trajectory_cost: returned {type(raw).__name__} ({exc}), expected "
-                f"({positions.shape[0]},) numbers"
-            ) from exc
-        if c.shape != (positions.shape[0],):
-            raise MotionInputError(
-                f"trajectory_cost: returned shape {c.shape}, expected ({positions.shape[0]},)"
-            )
-        bad = np.isnan(c) | (c == -np.inf)
-        if bad.any():
-            raise MotionInputError(
-                f"trajectory_cost: returned {int(bad.sum())} NaN or -inf value(s), expected "
-                "real numbers (+inf for an unreachable pose)"
-            )
-        return c
-
-    return checked
-
-
-MAX_TCP_DISTANCE = 1000.0
-"""Metres: a TCP pose farther from the camera than this is a unit or frame mistake."""
 
 
 __all__ = ["Clock", "PlanArtifacts", "RunContext", "plan"]
