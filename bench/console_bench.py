@@ -1,18 +1,27 @@
-"""Benchmark the console's plan-to-screen update on the real scene at the defaults: from the
-re-plan request (a parameter change) to the layers handed to viser, with planning in the worker
-thread. Medians over repeated updates; a headless browser may be attached with --browser.
+"""Benchmark the console's update to the screen.
 
-Run: ``.venv/bin/python bench/console_bench.py [--n 20] [--browser]``. Not part of the tests.
+``--mode replan`` (the default): on the real scene at the defaults, from the re-plan request (a
+parameter change) to the layers handed to viser, with planning in the worker thread; a headless
+browser may be attached with --browser. ``--mode live``: on the live cell (the embedded
+camera publishing ``generated:boxes``, the scene of ``make run``), from a frame's capture to its
+plan's layers handed to viser, planned in-process or (``--planner zenoh``) by one planner
+worker process on the cell's router. Medians over repeated updates.
+
+Run: ``.venv/bin/python bench/console_bench.py [--mode live] [--planner zenoh] [--n 20]``.
+Not part of the tests.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -27,7 +36,15 @@ def main() -> int:
     ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--scene", default=str(REAL))
     ap.add_argument("--browser", action="store_true", help="attach a headless Chromium client")
+    ap.add_argument("--mode", choices=["replan", "live"], default="replan")
+    ap.add_argument("--planner", choices=["inprocess", "zenoh"], default="inprocess")
+    ap.add_argument(
+        "--live-scene", default="generated:boxes", help="the camera's bin (--mode live)"
+    )
+    ap.add_argument("--camera-hz", type=float, default=2.0, help="frames per second (--mode live)")
     args = ap.parse_args()
+    if args.mode == "live":
+        return live(args)
     from console.app import ConsoleApp
     from console.headless import CHROMIUM, FLAGS
     from robot_bridge.cell_config import CellConfig
@@ -90,6 +107,74 @@ def main() -> int:
         f"plan-to-screen budget 100 ms: median uses {statistics.median(totals):.0f} ms "
         f"({statistics.median(totals) / 100:.2f}x)"
     )
+    return 0
+
+
+def live(args: Any) -> int:
+    """Frame capture to screen, on the live cell, in-process or through the planner service."""
+    from console.app import ConsoleApp
+    from robot_bridge.cell_config import CellConfig
+
+    cell = CellConfig.load().with_zenoh(router_endpoint=f"tcp/127.0.0.1:{free_loopback_port()}")
+    with tempfile.TemporaryDirectory() as tmp:
+        os.environ["MULTICUP_STATE_DIR"] = tmp
+        app = ConsoleApp(
+            args.live_scene,
+            cell,
+            port=free_loopback_port(),
+            audit_path=Path(tmp) / "a.db",
+            config=PlannerConfig(nms=True),
+            live=True,
+            camera_hz=args.camera_hz,
+            planner=args.planner,
+        )
+        worker = None
+        if args.planner == "zenoh":
+            # A separate process, as `multicup planner serve` runs it; the router is the
+            # embedded cell's, so the worker starts after the console.
+            cmd = [sys.executable, "-m", "console.cli", "planner", "worker", "--name", "bench-w1"]
+            cmd += ["--cell", cell.name, "--endpoint", cell.zenoh.router_endpoint]
+            worker = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
+        samples: list[tuple[float, float, float, float]] = []
+        shown = app.plan_timed
+
+        def timed(view: Any) -> None:
+            shown(view)
+            if view.frame_ts is not None:
+                age = (time.time() - view.frame_ts) * 1000
+                samples.append((age, view.plan_ms, view.draw_ms, view.result.total_ms))
+
+        app.plan_timed = timed  # type: ignore[method-assign]
+        try:
+            deadline = time.monotonic() + 120
+            while len(samples) < args.n + 2 and time.monotonic() < deadline:
+                time.sleep(0.05)
+        finally:
+            if worker is not None:
+                worker.terminate()
+                worker.wait(10)
+            app.close()
+    got = samples[2:]  # the first plans pay for imports and caches
+    if not got:
+        print("no plan reached the screen (is the planner worker starting?)")
+        return 1
+    print(
+        f"live {args.live_scene}, planner {args.planner}, camera {args.camera_hz:g} Hz, "
+        f"{len(got)} frames"
+    )
+    for label, k in (
+        ("planner stages", 3),
+        ("request -> plan result", 1),
+        ("drawing the layers", 2),
+        ("frame-to-screen total", 0),
+    ):
+        xs = [s[k] for s in got]
+        print(
+            f"  {label:<24s} median {statistics.median(xs):7.1f} ms   p90 "
+            f"{np.percentile(xs, 90):7.1f} ms"
+        )
+    med = statistics.median(s[0] for s in got)
+    print(f"frame-to-screen target 150 ms: median {med:.0f} ms ({med / 150:.2f}x)")
     return 0
 
 
