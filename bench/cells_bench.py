@@ -45,7 +45,7 @@ def main() -> int:
     from planner import Gripper, PlannerConfig, plan
     from planner.cli import resolve_scene
     from robot_bridge.cell_config import CellConfig
-    from robot_bridge.frames import decode_frame, encode_frame, frame_from_scene
+    from robot_bridge.frames import decode_frame, encode_frame, frame_from_scene, scene_from_frame
     from robot_bridge.planner_service import PlannerClient
     from robot_bridge.sim import SimCell
     from robot_bridge.zenoh_session import free_loopback_port, open_session
@@ -89,9 +89,7 @@ def main() -> int:
         local = []
         cfg = PlannerConfig()
         g = Gripper.load(args.gripper)
-        sc = __import__("robot_bridge.frames", fromlist=["scene_from_frame"]).scene_from_frame(
-            decode_frame(raw)
-        )
+        sc = scene_from_frame(decode_frame(raw))
         for _ in range(5):
             t0 = time.perf_counter()
             plan(sc, g, cfg)

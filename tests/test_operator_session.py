@@ -444,3 +444,26 @@ def test_the_holder_chooses_the_affordance_map_and_it_is_planned(made: Rig) -> N
         s.set_affordance(1, "magic")
     s.set_affordance(1, "scene")
     assert np.array_equal(s.scene.affordance, own)
+
+
+def test_a_failed_plan_blocks_approval_until_a_plan_succeeds(made: Rig) -> None:
+    s = made.session
+    s.take_control(6)
+    works = s.worker.planner
+
+    def down(job: Any) -> Any:
+        raise BridgeError("planner service: no planner worker is alive for cell 'cell1'")
+
+    s.worker.planner = down
+    s.request_replan(6)
+    assert wait_for(lambda: s.plan_error)
+    assert "Planning failed" in made.notices.titles()
+    with pytest.raises(MulticupError, match=r"newest plan request failed .*no planner worker"):
+        s.approve(6)
+    assert made.bridge.called("approve") == []
+    s.worker.planner = works
+    s.request_replan(6)
+    assert wait_for(lambda: not s.plan_error)
+    s.approve(6)
+    s.cycle_thread.join(30)
+    assert len(made.bridge.called("approve")) == 1
