@@ -23,6 +23,7 @@ This is core code: it never imports the simulation (:mod:`planner.scenes`).
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -277,6 +278,16 @@ def save_model(
     tmp.replace(p)
 
 
+def read_torch_file(path: Path, unreadable: Callable[[Exception], str]) -> Any:
+    """The contents of the torch file ``path``, on the CPU, tensors and plain containers only
+    (``weights_only``: a pickle of arbitrary objects is refused, never run). Raises
+    :class:`InputFileError` with the message ``unreadable(exc)`` when it cannot be read."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise InputFileError(unreadable(exc)) from exc
+
+
 def load_model(path: str | Path) -> AffordanceModel:
     """A model file written by :func:`save_model` (``multicup affordance train``).
 
@@ -290,14 +301,14 @@ def load_model(path: str | Path) -> AffordanceModel:
         raise InputFileError(
             f"{where}: not found, expected a file written by 'multicup affordance train'"
         )
-    try:
-        payload = torch.load(p, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        # A truncated zip, a pickle of arbitrary objects, a text file: all "not readable".
-        raise InputFileError(
+    # A truncated zip, a pickle of arbitrary objects, a text file: all "not readable".
+    payload = read_torch_file(
+        p,
+        lambda exc: (
             f"{where}: not a readable model file ({type(exc).__name__}: {str(exc)[:200]}), "
             "expected a file written by 'multicup affordance train'"
-        ) from exc
+        ),
+    )
     if not isinstance(payload, dict) or payload.get("format") != MODEL_FORMAT:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise InputFileError(

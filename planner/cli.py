@@ -14,11 +14,12 @@ from pathlib import Path
 import numpy as np
 
 from planner.config import PlannerConfig, load_config
-from planner.errors import InputFileError, MulticupError
+from planner.errors import MulticupError
 from planner.gripper import Gripper
 from planner.pipeline import plan
 from planner.result import PlanResult
 from planner.scene import Scene
+from planner.scene_folder import load_scene_folder
 from planner.scene_sources import (  # re-exported: console/app.py imports them from here
     BUILTIN_PREFIX,
     GENERATED_PREFIX,
@@ -236,13 +237,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if (folder / "test-results.h5").is_file():
         scenes = [load_suction_fcn(folder)]
     else:
-        files = sorted(folder.glob("*.npz"))
-        if not files:
-            raise InputFileError(
-                f"--scenes {str(folder)!r}: no .npz scenes and not a Suction "
-                "FCN folder; make some with 'multicup scenes generate'"
-            )
-        scenes = [Scene.load(f) for f in files]
+        scenes = load_scene_folder(folder)
     summaries, cups = [], {}
     for name in args.gripper:
         gripper = Gripper.load(name)
