@@ -21,7 +21,7 @@ from console.service_planner import (
     config_overrides,
     result_from_reply,
 )
-from console.worker import PlanJob
+from console.worker import PlanJob, plan_in_process
 from planner import Gripper, MulticupError, PlannerConfig, plan
 from planner.scenes import builtin_scene
 from robot_bridge.errors import BridgeError
@@ -129,7 +129,8 @@ def state(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     return tmp_path
 
 
-def test_the_service_console_shows_the_in_process_best_grasp_of_a_frame(state: Path) -> None:
+def service_console(state: Path, **kwargs: Any) -> tuple[Any, Any]:
+    """A console on a fresh cell that plans through its planner service; and the cell."""
     from console.app import ConsoleApp
 
     cell = fast_cell()
@@ -138,16 +139,28 @@ def test_the_service_console_shows_the_in_process_best_grasp_of_a_frame(state: P
         cell,
         port=free_port(),
         audit_path=state / "audit.db",
-        live=True,
-        camera_hz=1.0,
         planner="zenoh",
+        **kwargs,
     )
+    return app, cell
+
+
+def test_the_service_console_shows_the_in_process_best_grasp_of_a_frame(state: Path) -> None:
+    app, cell = service_console(state, live=True, camera_hz=1.0)
     worker = PlannerWorker(cell, "w1")
     try:
-        v = wait_for(lambda: app.view if app.view and app.view.frame_id else None)
+        # A plan of a frame the worker received from the camera too (an earlier one may
+        # have been sent along, before the worker subscribed).
+        v = wait_for(
+            lambda: app.view if app.view and worker.frame_bytes(app.view.frame_id) else None
+        )
         raw = worker.frame_bytes(v.frame_id)
-        assert raw is not None
-        local = plan(scene_from_frame(decode_frame(raw)), app.gripper, app.config)
+        # What the in-process console plans for the same frame.
+        cost = app.session.reach.joint_cost(app.bridge.current_q())
+        scene = scene_from_frame(decode_frame(raw))
+        local = plan_in_process(
+            PlanJob(1, scene, app.gripper, app.config, 0.0, {"trajectory_cost": cost})
+        )
         assert local.best is not None and v.result.best is not None
         assert v.result.best.to_dict() == local.best.to_dict()
         assert ranked_table(v.result, 0) == ranked_table(local, 0)
@@ -165,16 +178,7 @@ def test_the_service_console_shows_the_in_process_best_grasp_of_a_frame(state: P
 
 
 def test_a_dead_service_is_a_clear_message_and_nothing_moves(state: Path) -> None:
-    from console.app import ConsoleApp
-
-    cell = fast_cell()
-    app = ConsoleApp(
-        "builtin:two_boxes",
-        cell,
-        port=free_port(),
-        audit_path=state / "audit.db",
-        planner="zenoh",
-    )
+    app, cell = service_console(state)
     worker = None
     try:
         # No worker at all: the operator is told what to start, nothing is on screen.
