@@ -202,7 +202,7 @@ class OperatorSession(PlanningSession):
         self.replan()
 
     def _after_pick(self, grasp: Grasp, v: PlanView) -> Scene:
-        clusters = getattr(v.result.artifacts, "clusters", None)
+        clusters = v.result.artifacts.clusters
         seed = len(self.audit.events(kind="cycle"))
         return scene_after_pick(self.scene, self.bin_sim, grasp, clusters, seed)
 

@@ -194,15 +194,27 @@ def test_a_dead_service_is_a_clear_message_and_nothing_moves(state: Path) -> Non
         app.replan()
         wait_for(lambda: app.view, 30)
         assert app.view is not None and app.view.count > 0 and not app.session.plan_error
+        # A pick through it: the picked boxes leave the stored scene (the clusters rebuilt
+        # here say which pixels are theirs) and the service plans what is left.
+        before, picked_from = app.view.plan_id, app.scene
+        app.approve(None)
+        app.cycle_thread.join(60)
+        assert app.last_report is not None and app.last_report.ok, app.last_report.reason
+        wait_for(lambda: app.view.plan_id != before, 30)
+        assert app.scene is not picked_from
+        assert (app.scene.affordance > 0.5).sum() < (picked_from.affordance > 0.5).sum()
         # It dies: the re-plan fails, and the plan still on screen cannot be approved.
+        commands, valves = len(app.audit.events(kind="command")), list(app.sim.valve.history)
+        assert commands > 0 and valves
         worker.close()
         worker = None
         app.replan()
         wait_for(lambda: app.session.plan_error, 40)
         with pytest.raises(MulticupError, match="newest plan request failed"):
             app.approve(None)
-        assert app.audit.events(kind="approval") == []
-        assert app.audit.events(kind="command") == []
+        assert len(app.audit.events(kind="approval")) == 1  # the pick above, no other
+        assert len(app.audit.events(kind="command")) == commands
+        assert app.sim.valve.history == valves
     finally:
         if worker is not None:
             worker.close()
