@@ -1,25 +1,7 @@
 """The planner as a service on the cell's Zenoh network: workers answer ``plan_request``
-queries on ``multicup/<cell>/planner/plan`` with a ``plan_reply``.
-
-Request (JSON payload; a frame may ride along as the query's attachment, in the encoding of
-:mod:`robot_bridge.frames`)::
-
-    {"v": 1, "type": "plan_request", "id": str, "frame_id": str | "latest",
-     "gripper": preset name, "config": {PlannerConfig field: value}, "max_grasps": int}
-
-Reply::
-
-    {"v": 1, "type": "plan_reply", "id": ..., "ok": bool, "reason": str, "frame_id": ...,
-     "frame_ts": ..., "worker": ..., "duplicate": bool, "plan_ms": ...,
-     "best": ..., "grasps": [...], "trace": [...], "kind": ..., "n_grasps": ..., "gripper": ...}
-
-``best``, ``grasps``, ``trace``, ``kind``, ``n_grasps`` and ``gripper`` are exactly as ``multicup
-plan --json`` writes them; ``reason`` is the planner's why-line when ``ok`` and what was wrong
-with the request when not. Two optional fields, which older clients ignore: ``contact``
-(``{"seal": [[...]], "lip_height_m": [[...]]}``, the contact stage's per-cup seal estimate and
-lip height, row for row with ``grasps``; absent when the stage did not run) so that a console
-can draw the contact discs, and ``frame_unknown: true`` on the rejection of a request that
-named a frame this worker does not hold (send the frame along instead).
+queries on ``multicup/<cell>/planner/plan`` with a ``plan_reply`` (the schema is in
+:mod:`robot_bridge.plan_messages`, the shared request record in :mod:`robot_bridge.plan_record`;
+their names are re-exported here).
 
 Exactly once: a worker claims a request id in a record shared by the cell's workers (SQLite in
 the state directory) before planning, and stores the reply; a repeat is answered from the
@@ -38,161 +20,40 @@ import json
 import queue
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from robot_bridge.cell_config import CellConfig
-from robot_bridge.command_record import default_state_dir
 from robot_bridge.errors import BridgeError, MessageError
 from robot_bridge.frames import DepthFrame, FrameError, decode_frame, decode_header
 from robot_bridge.keys import Keys
-from robot_bridge.messages import MAX_ID_CHARS, _load, new_id
-from robot_bridge.sqlite_store import open_sqlite, undeclare_all
+from robot_bridge.messages import new_id
+from robot_bridge.plan_messages import (
+    MAX_GRASPS,
+    PlanRequest,
+    UnknownFrameError,
+    contact_rows,
+    error_reply,
+)
+from robot_bridge.plan_record import PlanRecord, record_path
+from robot_bridge.sqlite_store import undeclare_all
 from robot_bridge.zenoh_session import open_session
 
-MAX_GRASPS = 200
+__all__ = [
+    "FRAMES_KEPT",
+    "MAX_GRASPS",
+    "PlanRecord",
+    "PlanRequest",
+    "PlannerClient",
+    "PlannerWorker",
+    "UnknownFrameError",
+    "contact_rows",
+    "error_reply",
+    "record_path",
+]
+
 FRAMES_KEPT = 8
-
-
-class UnknownFrameError(MessageError):
-    """A request named a frame this worker has not seen (or no longer keeps)."""
-
-
-@dataclass(frozen=True)
-class PlanRequest:
-    """A validated ``plan_request``."""
-
-    id: str
-    frame_id: str
-    gripper: str
-    config: dict[str, Any] = field(default_factory=dict)
-    max_grasps: int = 20
-
-    def to_json(self) -> str:
-        return json.dumps(
-            {
-                "v": 1,
-                "type": "plan_request",
-                "id": self.id,
-                "frame_id": self.frame_id,
-                "gripper": self.gripper,
-                "config": self.config,
-                "max_grasps": self.max_grasps,
-                "ts": time.time(),
-            },
-            separators=(",", ":"),
-            allow_nan=False,
-        )
-
-    @classmethod
-    def parse(cls, raw: bytes | str) -> PlanRequest:
-        """Raises :class:`MessageError` saying what was wrong."""
-        d = _load(raw)
-        if not isinstance(d, dict):
-            raise MessageError("plan_request: expected a JSON object")
-        if type(d.get("v")) is not int or d["v"] != 1:
-            raise MessageError(f"plan_request.v: found {d.get('v')!r}, expected 1")
-        if d.get("type") != "plan_request":
-            raise MessageError(f"plan_request.type: found {d.get('type')!r}, expected it")
-        out: dict[str, Any] = {}
-        for k in ("id", "frame_id", "gripper"):
-            v = d.get(k, "latest" if k == "frame_id" else None)
-            if not isinstance(v, str) or not 0 < len(v) <= MAX_ID_CHARS:
-                raise MessageError(f"plan_request.{k}: found {v!r}, expected a non-empty string")
-            out[k] = v
-        cfg = d.get("config", {})
-        if not isinstance(cfg, dict) or len(cfg) > 64:
-            raise MessageError("plan_request.config: expected an object of PlannerConfig fields")
-        mg = d.get("max_grasps", 20)
-        if type(mg) is not int or not 0 <= mg <= MAX_GRASPS:
-            raise MessageError(f"plan_request.max_grasps: found {mg!r}, expected 0..{MAX_GRASPS}")
-        return cls(out["id"], out["frame_id"], out["gripper"], dict(cfg), mg)
-
-
-def error_reply(rid: str | None, reason: str, worker: str, frame_id: str = "") -> dict[str, Any]:
-    return {
-        "v": 1,
-        "type": "plan_reply",
-        "id": rid,
-        "ok": False,
-        "reason": reason,
-        "frame_id": frame_id,
-        "worker": worker,
-        "duplicate": False,
-        "best": None,
-        "grasps": [],
-        "trace": [],
-    }
-
-
-def contact_rows(artifacts: Any, max_grasps: int) -> dict[str, Any] | None:
-    """The reply's optional ``contact`` field: the first ``max_grasps`` rows of the contact
-    stage's (C, n) seal estimates (0..1) and lip heights (metres), or None without the stage."""
-    contact = getattr(artifacts, "contact", None)
-    if contact is None:
-        return None
-
-    def rows(a: Any) -> Any:
-        a = np.asarray(a, dtype=float)[:max_grasps]
-        return np.where(np.isfinite(a), a, 0.0).tolist()  # strict JSON: no NaN
-
-    return {"seal": rows(contact.seal), "lip_height_m": rows(contact.lip_height)}
-
-
-class PlanRecord:
-    """Request ids and replies shared by a cell's workers (one SQLite file)."""
-
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
-        self._lock = threading.Lock()
-        # NORMAL: a lost reply only means the request is planned again after a power loss.
-        self._db = open_sqlite(self.path, "NORMAL")
-        self._db.execute(
-            "CREATE TABLE IF NOT EXISTS plans (id TEXT PRIMARY KEY, worker TEXT NOT NULL, "
-            "state TEXT NOT NULL, reply TEXT, ts REAL NOT NULL)"
-        )
-
-    def claim(self, rid: str, worker: str) -> tuple[str, str, str | None]:
-        """Claim ``rid`` for ``worker``: returns (state, owner, reply); state "new" when this
-        call claimed it, else the record's "running" or "done"."""
-        with self._lock:
-            cur = self._db.execute(
-                "INSERT OR IGNORE INTO plans (id, worker, state, ts) VALUES (?, ?, 'running', ?)",
-                (rid, worker, time.time()),
-            )
-            if cur.rowcount == 1:
-                return "new", worker, None
-            row = self._db.execute(
-                "SELECT state, worker, reply FROM plans WHERE id = ?", (rid,)
-            ).fetchone()
-        return str(row[0]), str(row[1]), row[2]
-
-    def take_over(self, rid: str, old: str, new: str) -> bool:
-        with self._lock:
-            cur = self._db.execute(
-                "UPDATE plans SET worker = ?, ts = ? WHERE id = ? AND worker = ? AND "
-                "state = 'running'",
-                (new, time.time(), rid, old),
-            )
-            return cur.rowcount == 1
-
-    def finish(self, rid: str, reply: str) -> None:
-        with self._lock:
-            self._db.execute(
-                "UPDATE plans SET state = 'done', reply = ?, ts = ? WHERE id = ?",
-                (reply, time.time(), rid),
-            )
-
-    def close(self) -> None:
-        with self._lock:
-            self._db.close()
-
-
-def record_path(cell: str) -> Path:
-    return default_state_dir() / "planner" / f"{cell}.db"
+"""Frames a worker keeps per cell, newest last, for requests that name one."""
 
 
 class PlannerWorker:
