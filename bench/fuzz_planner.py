@@ -10,6 +10,10 @@ every affordable point, a non-finite or non-rigid pose, a grasp not bound to its
 Run: ``.venv/bin/python bench/fuzz_planner.py [--cases 10000] [--seed 0] [--timeout 30]``.
 Prints counts per outcome and per case family, and the first few failures in full.
 Not part of the tests (``tests/test_fuzz_planner.py`` is the bounded version).
+
+Longer than the house's 400 lines on purpose: a bench script runs as a lone file (no package
+around it to import helpers from), and its three parts, the case families, the watchdog
+worker and the promises checked, are read together when a case fails.
 """
 
 from __future__ import annotations

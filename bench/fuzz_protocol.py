@@ -38,6 +38,7 @@ from robot_bridge.cell_config import CellConfig
 from robot_bridge.controller import CommandServer
 from robot_bridge.errors import MessageError
 from robot_bridge.keys import Keys
+from robot_bridge.liveliness import wait_alive
 from robot_bridge.messages import (
     MAX_MESSAGE_BYTES,
     Ack,
@@ -68,6 +69,17 @@ class Tally:
     def problem(self, what: str, payload: Payload) -> None:
         if len(self.examples) < 10:
             self.examples.append(f"{what}: {payload[:100]!r}")
+
+    def reply(self, kind: str, ack: Ack | None, payload: Payload, unanswered: str) -> None:
+        """One send of ``kind`` and its ack (None: no single strict ack), counted; a send
+        left unanswered is a problem named ``unanswered``."""
+        self.sent += 1
+        self.by_kind[kind] += 1
+        if ack is None:
+            self.unanswered += 1
+            self.problem(unanswered, payload)
+        else:
+            self.answered += 1
 
 
 class Executions:
@@ -237,16 +249,7 @@ class Cell:
         executions.wrap(self.sim.arm.server)
         executions.wrap(self.sim.valve.server)
         self.session = open_session(cell.zenoh, "client")
-        end = time.monotonic() + 10.0
-        while time.monotonic() < end:
-            seen = {
-                str(r.ok.key_expr).rsplit("/", 1)[-1]
-                for r in self.session.liveliness().get(self.keys.alive("*"), timeout=1.0)
-                if r.ok is not None
-            }
-            if {"arm", "valve"} <= seen:
-                break
-            time.sleep(0.05)
+        wait_alive(self.session, self.keys, timeout_s=10.0)
 
     def key(self, target: str) -> str:
         return self.keys.arm_cmd if target == "arm" else self.keys.valve_cmd
@@ -277,13 +280,9 @@ def run_hostile(c: Cell, rng: random.Random, count: int, ex: Executions, t: Tall
     for kind, target, payload in hostile(rng, c.cell, count):
         before = sum(ex.count.values())
         ack = one_ack(c.send(target, payload))
-        t.sent += 1
-        t.by_kind[kind] += 1
+        t.reply(kind, ack, payload, f"unanswered {kind}")
         if ack is None:
-            t.unanswered += 1
-            t.problem(f"unanswered {kind}", payload)
             continue
-        t.answered += 1
         if ack.ok or ack.status != "rejected" or sum(ex.count.values()) != before:
             t.wrongly_accepted += 1
             t.problem(f"accepted {kind} ({ack.status}: {ack.reason})", payload)
@@ -310,14 +309,8 @@ def run_valid(c: Cell, n: int, t: Tally) -> list[tuple[str, str, str]]:
         pending = [c.send(target, payload), c.send(target, payload)]
         acks = [one_ack(p) for p in pending] + [one_ack(c.send(target, payload))]
         for ack in acks:
-            t.sent += 1
-            t.by_kind["valid + replays"] += 1
-            if ack is None:
-                t.unanswered += 1
-                t.problem("unanswered valid command", payload)
-                continue
-            t.answered += 1
-            if not ack.ok:
+            t.reply("valid + replays", ack, payload, "unanswered valid command")
+            if ack is not None and not ack.ok:
                 t.problem(f"valid command refused ({ack.reason})", payload)
         fresh = sum(1 for a in acks if a is not None and not a.duplicate)
         if fresh != 1:  # the original, and nothing else, is answered as not a duplicate
@@ -329,14 +322,8 @@ def run_valid(c: Cell, n: int, t: Tally) -> list[tuple[str, str, str]]:
 def run_restart_replays(c: Cell, sent: list[tuple[str, str, str]], t: Tally) -> None:
     for target, _cid, payload in sent:
         ack = one_ack(c.send(target, payload))
-        t.sent += 1
-        t.by_kind["replays after restart"] += 1
-        if ack is None:
-            t.unanswered += 1
-            t.problem("unanswered replay after restart", payload)
-            continue
-        t.answered += 1
-        if not ack.duplicate:
+        t.reply("replays after restart", ack, payload, "unanswered replay after restart")
+        if ack is not None and not ack.duplicate:
             t.unmarked_replays += 1
             t.problem("replay after restart not a duplicate", payload)
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -15,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from bridge_helpers import fast_cell
+from child_process import spawn
 
 from planner import Gripper, PlannerConfig, plan
 from planner.scenes import builtin_scene
@@ -243,13 +243,8 @@ def test_peer_without_credentials_cannot_command(tmp_path: Path) -> None:
 
 def test_killed_cell_process_halts_within_the_lease(tmp_path: Path) -> None:
     cell = fast_cell()
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "console.cli", "sim-cell", "--endpoint", cell.zenoh.router_endpoint],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        env=env,
+    proc = spawn(
+        [sys.executable, "-m", "console.cli", "sim-cell", "--endpoint", cell.zenoh.router_endpoint]
     )
     try:
         assert proc.stdout is not None

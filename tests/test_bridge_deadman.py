@@ -3,9 +3,7 @@ middle of a cycle, then start a bridge again on the same audit log (real Zenoh o
 
 from __future__ import annotations
 
-import os
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -13,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from bridge_helpers import fast_cell
+from child_process import spawn
 
 from planner import Gripper, PlannerConfig, plan
 from planner.scenes import builtin_scene
@@ -27,13 +26,8 @@ CHILD = Path(__file__).with_name("bridge_child.py")
 
 def kill_bridge_at(sim: SimCell, db: Path, step: str, delay: float) -> float:
     """Run a bridge process, kill -9 it ``delay`` s after ``step`` started; returns when."""
-    env = {**os.environ, "PYTHONPATH": str(REPO), "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(
-        [sys.executable, str(CHILD), sim.cell.zenoh.router_endpoint, str(db)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        env=env,
+    proc = spawn(
+        [sys.executable, str(CHILD), sim.cell.zenoh.router_endpoint, str(db)], PYTHONPATH=str(REPO)
     )
     try:
         assert proc.stdout is not None

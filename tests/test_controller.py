@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -20,6 +19,7 @@ from robot_bridge.cell_config import CellConfig
 from robot_bridge.command_record import CommandRecord, record_path_for
 from robot_bridge.controller import Faults
 from robot_bridge.keys import Keys
+from robot_bridge.liveliness import wait_alive
 from robot_bridge.messages import Ack, ArmCommand, ValveCommand, decode, new_id
 from robot_bridge.sim import SimCell
 from robot_bridge.zenoh_session import open_session
@@ -37,17 +37,8 @@ class Client:
 
     def wait_ready(self, timeout_s: float = 5.0) -> None:
         """Until both controllers' liveliness tokens are seen (their queryables are up)."""
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            seen = {
-                str(r.ok.key_expr).rsplit("/", 1)[-1]
-                for r in self.session.liveliness().get(self.keys.alive("*"), timeout=1.0)
-                if r.ok is not None
-            }
-            if {"arm", "valve"} <= seen:
-                return
-            time.sleep(0.05)
-        raise AssertionError("the simulated controllers did not come up")
+        if not wait_alive(self.session, self.keys, timeout_s=timeout_s):
+            raise AssertionError("the simulated controllers did not come up")
 
     def ask(self, key: str, payload: bytes | str, timeout_s: float = 3.0) -> list[Ack]:
         """Every reply to one query, decoded strictly (an undecodable reply fails the test)."""

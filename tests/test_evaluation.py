@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from grasp_helpers import two_cup_grasp
 
 from planner import Gripper, PlannerConfig
 from planner.evaluation import evaluate_grasp, evaluate_scenes, summarize
@@ -25,19 +26,7 @@ def one_cup_grasp(centre: np.ndarray, approach: np.ndarray) -> Grasp:
     x /= np.linalg.norm(x)
     R = np.stack([x, np.cross(z, x), z], axis=1)
     centres = np.stack([centre, centre + R @ [0.05, 0.0, 0.0]])
-    return Grasp(
-        position=centre,
-        rotation=R,
-        cup_centers=centres,
-        active=np.array([True, False]),
-        valve_channels=(0, 1),
-        n_objects=1,
-        score=1.0,
-        scores=(1.0, 0.0, 0.0),
-        kind="single",
-        approach_error_deg=0.0,
-        angles_deg=(0.0, 0.0, 0.0),
-    )
+    return two_cup_grasp(centre, R, centres, (True, False), "single")
 
 
 def edge_point(scene: Scene) -> np.ndarray:

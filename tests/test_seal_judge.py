@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from grasp_helpers import two_cup_grasp
 
 from planner import Gripper
 from planner.result import Grasp
@@ -122,19 +123,7 @@ def test_contact_and_reach(one_box: SealJudge) -> None:
 def test_grasp_judges_the_active_cups_only(one_box: SealJudge) -> None:
     g2 = Gripper.load("two_cup")
     centres = np.array([[-0.025, 0.0, 0.7], [0.095, 0.0, 0.7]])
-    grasp = Grasp(
-        position=centres.mean(axis=0),
-        rotation=np.eye(3),
-        cup_centers=centres,
-        active=np.array([True, True]),
-        valve_channels=(0, 1),
-        n_objects=1,
-        score=1.0,
-        scores=(1.0, 0.0, 0.0),
-        kind="multi",
-        approach_error_deg=0.0,
-        angles_deg=(0.0, 0.0, 0.0),
-    )
+    grasp = two_cup_grasp(centres.mean(axis=0), np.eye(3), centres, (True, True), "multi")
     both = one_box.grasp(grasp, g2)
     assert [s.sealed for s in both] == [True, False] and not all_sealed(both)
     first = one_box.grasp(

@@ -15,8 +15,13 @@ from scipy import ndimage
 from planner.scene import Scene
 
 
-def _rot(rotation: np.ndarray | None) -> np.ndarray:
-    return np.eye(3) if rotation is None else np.asarray(rotation, dtype=np.float64)
+def _posed(mesh: Any, rotation: np.ndarray | None, center: tuple[float, float, float]) -> Any:
+    """An Open3D ``mesh`` built around the origin, turned by ``rotation`` (3, 3) (None: not
+    turned) and moved to ``center`` (3,) metres."""
+    R = np.eye(3) if rotation is None else np.asarray(rotation, dtype=np.float64)
+    mesh.rotate(R, center=np.zeros(3))
+    mesh.translate(np.asarray(center, dtype=np.float64))
+    return mesh
 
 
 @dataclass(frozen=True)
@@ -32,9 +37,7 @@ class Box:
 
         m = o3d.geometry.TriangleMesh.create_box(*self.size)
         m.translate(-np.asarray(self.size) / 2)
-        m.rotate(_rot(self.rotation), center=np.zeros(3))
-        m.translate(np.asarray(self.center, dtype=np.float64))
-        return m
+        return _posed(m, self.rotation, self.center)
 
 
 @dataclass(frozen=True)
@@ -65,9 +68,7 @@ class Cylinder:
         import open3d as o3d
 
         m = o3d.geometry.TriangleMesh.create_cylinder(self.radius, self.height, resolution=60)
-        m.rotate(_rot(self.rotation), center=np.zeros(3))
-        m.translate(np.asarray(self.center, dtype=np.float64))
-        return m
+        return _posed(m, self.rotation, self.center)
 
 
 Primitive = Box | Sphere | Cylinder
