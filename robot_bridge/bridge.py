@@ -37,19 +37,8 @@ from robot_bridge.cell_inputs import CellInputs
 from robot_bridge.command_query import ask
 from robot_bridge.errors import BridgeError
 from robot_bridge.keys import Keys
-from robot_bridge.messages import (
-    Ack,
-    EStop,
-    Message,
-    new_id,
-)
-from robot_bridge.pick_sequence import (
-    CycleReport,
-    Sequence,
-    StepReport,
-    hold_steps,
-    pick_steps,
-)
+from robot_bridge.messages import Ack, EStop, Message, new_id
+from robot_bridge.pick_sequence import CycleReport, Sequence, StepReport, hold_steps, pick_steps
 from robot_bridge.reachability import Reach, Reachability
 from robot_bridge.recovery import Recovery, record_acknowledgement, recover_unfinished
 from robot_bridge.safe_state import secure, where_stopped

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from robot_bridge.cell_config import CellConfig
-from robot_bridge.controller import CommandServer, Faults
+from robot_bridge.controller import Faults
 from robot_bridge.messages import Ack, ArmCommand, ArmState, EStop, decode
 from robot_bridge.reachability import Reachability
 from robot_bridge.sim_controller import STATE_HZ_IDLE, STATE_HZ_MOVING, SimController
@@ -29,17 +29,7 @@ class SimArm(SimController):
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self.who, self.state_key = "arm", self.keys.arm_state
-        self._start(
-            cell,
-            lambda session: CommandServer(
-                session,
-                self.keys.arm_cmd,
-                ArmCommand,
-                self._execute,
-                self.faults,
-                urgent=self._urgent,
-            ),
-        )
+        self._start(self.keys.arm_cmd, ArmCommand, self._execute, urgent=self._urgent)
 
     def _on_estop(self, sample: Any) -> None:
         try:

@@ -13,6 +13,7 @@ from typing import Any
 from robot_bridge.cell_config import CellConfig
 from robot_bridge.controller import CommandServer, Faults
 from robot_bridge.keys import Keys
+from robot_bridge.messages import Ack, Message
 from robot_bridge.reachability import Reachability
 from robot_bridge.zenoh_session import open_session
 
@@ -36,10 +37,15 @@ class SimController:
 
     def _start(
         self,
-        cell: CellConfig,
-        server: Callable[[Any], CommandServer],
+        cmd_key: str,
+        kind: type[Message],
+        execute: Callable[[Any], Ack],
         extra_subscriptions: dict[str, Callable[[Any], None]] | None = None,
+        **server_options: Any,
     ) -> None:
+        """Come up: serve ``cmd_key`` (commands of ``kind`` run by ``execute``, the
+        :class:`CommandServer` given ``server_options``), publish, subscribe, hold the token."""
+        cell = self.cell
         self._closed = threading.Event()
         self.session = open_session(cell.zenoh, "client")
         self.pub = self.session.declare_publisher(self.state_key)
@@ -50,7 +56,9 @@ class SimController:
                 **(extra_subscriptions or {}),
             }.items()
         ]
-        self.server = server(self.session)
+        self.server = CommandServer(
+            self.session, cmd_key, kind, execute, self.faults, **server_options
+        )
         self.token = self.session.liveliness().declare_token(Keys(cell.name).alive(self.who))
         # The bridge's dead-man: when its token goes (its process died or closed), act alone.
         self.bridge_seen = False

@@ -13,7 +13,7 @@ from scipy.spatial import cKDTree
 
 from planner.scene import Scene
 from robot_bridge.cell_config import CellConfig
-from robot_bridge.controller import CommandServer, Faults
+from robot_bridge.controller import Faults
 from robot_bridge.messages import Ack, ArmState, ValveCommand, ValveState, decode
 from robot_bridge.reachability import Reachability
 from robot_bridge.sim_controller import SimController
@@ -54,16 +54,11 @@ class SimValve(SimController):
         self._lock = threading.Lock()
         self.who, self.state_key = "valve", self.keys.valve_state
         self._start(
-            cell,
-            lambda session: CommandServer(
-                session,
-                self.keys.valve_cmd,
-                ValveCommand,
-                self._execute,
-                self.faults,
-                limits={"n_cups": self.n},
-            ),
+            self.keys.valve_cmd,
+            ValveCommand,
+            self._execute,
             {self.keys.arm_state: self._on_arm},
+            limits={"n_cups": self.n},
         )
 
     def set_scene(self, scene: Scene) -> None:
