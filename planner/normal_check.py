@@ -41,7 +41,10 @@ def cup_centers(
     rotations: np.ndarray, positions: np.ndarray, cup_positions: np.ndarray
 ) -> np.ndarray:
     """C_i = R C0_i + t: (C, 3, 3), (C, 3), (n, 3) -> (C, n, 3) metres."""
-    return np.einsum("cab,nb->cna", rotations, cup_positions) + positions[:, None, :]
+    c, n = rotations.shape[0], cup_positions.shape[0]
+    # One (3C, 3) x (3, n) product: a small-operand einsum is ten times slower.
+    rotated = (rotations.reshape(-1, 3) @ cup_positions.T).reshape(c, 3, n)
+    return rotated.transpose(0, 2, 1) + positions[:, None, :]
 
 
 def check_normals(

@@ -58,20 +58,13 @@ def evaluate(
         if rows.size == 0:
             continue
         w = same[rows, i, :].astype(np.float64)
-        m = np.einsum("cj,cjd->cd", w, centers[rows]) / w.sum(axis=1, keepdims=True)
+        m = _weighted_mean(w, centers[rows])
         at = _lookup(clusters.labels, m, K, 0.0).astype(np.int64)
         dm = _lookup(clusters.distance, m, K, 1.0)
         d[rows, i] = np.where(at == lab[rows, i], dm, 1.0)
         multi = rows[members[rows, i] >= 2]
         if multi.size:
-            wm = same[multi, i, :].astype(np.float64)
-            q = (
-                centers[multi]
-                - (np.einsum("cj,cjd->cd", wm, centers[multi]) / wm.sum(1, keepdims=True))[:, None]
-            )
-            cov = np.einsum("cj,cja,cjb->cab", wm, q, q)
-            _, vecs = np.linalg.eigh(cov)
-            p = vecs[:, :, 2]
+            p = _principal_axis(same[multi, i, :], centers[multi])
             o = clusters.axis[lab[multi, i]]
             jo_sum[multi] += np.abs(np.einsum("ca,ca->c", o, p))
             jo_cnt[multi] += 1
@@ -85,6 +78,33 @@ def evaluate(
     scores[:, 1] = np.where(held, 1.0 - var, 0.0)
     scores[:, 2] = np.where(jo_cnt > 0, jo_sum / np.maximum(jo_cnt, 1), 0.0)
     return n_obj.astype(np.int64), scores
+
+
+def _weighted_mean(w: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(C, n) weights and (C, n, 3) points -> (C, 3) weighted means."""
+    return np.matmul(w[:, None, :], points)[:, 0, :] / w.sum(axis=1, keepdims=True)
+
+
+def _principal_axis(member: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(C, 3) unit principal axis (sign arbitrary) of the member points of each candidate:
+    (C, n) bool members (at least two each), (C, n, 3) points."""
+    w = member.astype(np.float64)
+    q = points - _weighted_mean(w, points)[:, None, :]
+    out = np.empty((member.shape[0], 3))
+    two = member.sum(axis=1) == 2
+    if two.any():
+        # Two points: the axis is their difference (the covariance's only non-zero direction);
+        # eigh's answer for two coincident points is the last basis vector.
+        first = np.argmax(member[two], axis=1)
+        a = q[two][np.arange(first.size), first]
+        norm = np.linalg.norm(a, axis=1, keepdims=True)
+        out[two] = np.where(norm > 0, a / np.where(norm > 0, norm, 1.0), np.array([0, 0, 1.0]))
+    more = ~two
+    if more.any():
+        qw = q[more] * w[more][:, :, None]
+        cov = np.matmul(qw.transpose(0, 2, 1), q[more])
+        out[more] = np.linalg.eigh(cov)[1][:, :, 2]
+    return out
 
 
 def sort_order(
