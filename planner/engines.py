@@ -47,7 +47,7 @@ class Candidates:
     def empty() -> Candidates:
         return Candidates(np.zeros(0, np.int64), np.zeros((0, 3), np.int64), np.zeros(0, np.int64))
 
-    def take(self, keep: np.ndarray) -> Candidates:
+    def take(self, keep: np.ndarray | slice) -> Candidates:
         return Candidates(self.orientation[keep], self.cell[keep], self.mask[keep])
 
 

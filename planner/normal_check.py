@@ -109,3 +109,23 @@ def check_normals(
     return CheckedCandidates(
         cands.take(alive), contact[alive], dropped_c, dropped_n, 0, alive, failed
     )
+
+
+def merge_checked(parts: list[CheckedCandidates], n_cups: int) -> CheckedCandidates:
+    """The checks of consecutive chunks of one candidate list, as one check of the whole."""
+    if len(parts) == 1:
+        return parts[0]
+    kept = [p.candidates for p in parts]
+    return CheckedCandidates(
+        Candidates(
+            np.concatenate([c.orientation for c in kept]),
+            np.concatenate([c.cell for c in kept]).reshape(-1, 3),
+            np.concatenate([c.mask for c in kept]),
+        ),
+        np.concatenate([p.contact for p in parts]).reshape(-1, n_cups),
+        sum(p.dropped_no_contact for p in parts),
+        sum(p.dropped_normal for p in parts),
+        sum(p.relaxed for p in parts),
+        np.concatenate([p.passed for p in parts]),
+        np.concatenate([p.cup_failed for p in parts]).reshape(-1, n_cups),
+    )

@@ -19,7 +19,7 @@ from planner.errors import (
 from planner.fallback import TrajectoryCost
 from planner.gripper import Gripper
 from planner.kernels import check_encodable, half_size, kernel_offsets
-from planner.normal_check import CheckedCandidates, check_normals, cup_centers
+from planner.normal_check import CheckedCandidates, check_normals, cup_centers, merge_checked
 from planner.orientations import Orientations, sample_orientations
 from planner.plan_inputs import check_types, checked_pose
 from planner.points import affordable_points
@@ -201,27 +201,38 @@ def _normal_stage(
     if not cands.count:
         return None
     cfg, pts = ctx.cfg, ctx.artifacts.points
-    need = cands.count * (ctx.gripper.n_cups * NORMAL_CHECK_BYTES_PER_CUP + 128)
+    n_cups = ctx.gripper.n_cups
+    per_candidate = n_cups * NORMAL_CHECK_BYTES_PER_CUP + 128
+    # In chunks: the working arrays are per (candidate, cup), and many-cup grippers on a full
+    # bin produce millions of hits; only the verdicts, n_cups + 1 bytes each, stay for all.
+    chunk = max(1, cfg.max_memory_bytes // 4 // per_candidate)
+    need = cands.count * (n_cups + 1) + min(chunk, cands.count) * per_candidate
     if need > cfg.max_memory_bytes:
         raise ResourceLimitError(
-            f"normal check: {cands.count} candidates x {ctx.gripper.n_cups} cups need about "
+            f"normal check: {cands.count} candidates x {n_cups} cups need about "
             f"{need / 2**20:.0f} MiB, expected at most max_memory_bytes = "
             f"{cfg.max_memory_bytes / 2**20:.0f} MiB; choose a larger voxel_size or angle_step_deg"
         )
     tree = cKDTree(pts.points)
-    rot = orients.rotations[cands.orientation]
-    centers = cup_centers(rot, grid.centers(cands.cell), ctx.gripper.cup_positions)
-    checked = check_normals(
-        cands,
-        centers,
-        rot[:, :, 2],
-        tree,
-        pts.normals,
-        cfg.contact_tolerance,
-        cfg.normal_tol_deg,
-        cfg.min_cups,
-        cfg.normal_check == "relax",
-    )
+    parts = []
+    for c0 in range(0, cands.count, chunk):
+        part = cands.take(slice(c0, c0 + chunk))
+        rot = orients.rotations[part.orientation]
+        centers = cup_centers(rot, grid.centers(part.cell), ctx.gripper.cup_positions)
+        parts.append(
+            check_normals(
+                part,
+                centers,
+                rot[:, :, 2],
+                tree,
+                pts.normals,
+                cfg.contact_tolerance,
+                cfg.normal_tol_deg,
+                cfg.min_cups,
+                cfg.normal_check == "relax",
+            )
+        )
+    checked = merge_checked(parts, n_cups)
     ctx.artifacts = replace(ctx.artifacts, checked=checked)
     ctx.record(
         "normal check",

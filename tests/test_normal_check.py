@@ -1,3 +1,5 @@
+from itertools import pairwise
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -42,3 +44,37 @@ def test_passed_and_failed_cups_are_reported() -> None:
     # Candidate 1: cup 2 on the tilted point fails the normal; candidate 2: cup 0 has no contact.
     assert out.cup_failed[1].tolist() == [False, False, True]
     assert out.cup_failed[2].tolist() == [True, False, False]
+
+
+def test_a_check_in_chunks_is_the_check_of_the_whole(real_scene) -> None:  # type: ignore[no-untyped-def]
+    """The pipeline checks many-cup hits in chunks (bounded memory): the merged verdicts,
+    survivors, contacts and counts are those of one check over all hits, in both modes."""
+    from planner import Gripper, PlannerConfig, plan
+    from planner.normal_check import merge_checked
+
+    g = Gripper.load("four_cup")
+    r = plan(real_scene, g, PlannerConfig(contact=False))
+    a = r.artifacts
+    assert a.candidates is not None and a.orientations is not None and a.grid is not None
+    cands = a.candidates
+    tree = cKDTree(a.points.points)
+    rot = a.orientations.rotations[cands.orientation]
+    centers = cup_centers(rot, a.grid.centers(cands.cell), g.cup_positions)
+    for relax in (False, True):
+        args = (tree, a.points.normals, 0.0087, 15.0, 2, relax)
+        whole = check_normals(cands, centers, rot[:, :, 2], *args)
+        cuts = [0, 1, 977, cands.count // 2, cands.count]
+        parts = [
+            check_normals(cands.take(slice(i, j)), centers[i:j], rot[i:j, :, 2], *args)
+            for i, j in pairwise(cuts)
+        ]
+        merged = merge_checked(parts, g.n_cups)
+        assert whole.candidates.count > 100
+        for field in ("orientation", "cell", "mask"):
+            assert np.array_equal(
+                getattr(merged.candidates, field), getattr(whole.candidates, field)
+            )
+        for field in ("contact", "passed", "cup_failed"):
+            assert np.array_equal(getattr(merged, field), getattr(whole, field))
+        counts = ("dropped_no_contact", "dropped_normal", "relaxed")
+        assert [getattr(merged, k) for k in counts] == [getattr(whole, k) for k in counts]
