@@ -8,7 +8,8 @@ Both engines return the same :class:`Candidates`: every (orientation, TCP cell) 
 * ``sparse`` uses that every kernel has only n non-zero taps: for an occupied cell o and cup i
   the TCP cell o - offset_i gets bit i. It anchors each candidate at its lowest active cup and
   looks the other cups up in a padded occupancy array, so each candidate is produced once
-  and nothing is sorted or scanned densely.
+  and nothing is sorted or scanned densely. Its loop is compiled (planner/compiled.py): each
+  early stop (a lower cup occupied, too few cups left) is a break, not a filtered copy.
 """
 
 from __future__ import annotations
@@ -52,7 +53,18 @@ class Candidates:
 
 
 def _sorted(orientation: np.ndarray, cell: np.ndarray, mask: np.ndarray) -> Candidates:
-    order = np.lexsort((cell[:, 2], cell[:, 1], cell[:, 0], orientation))
+    """By orientation, then TCP cell (lexicographic): one argsort of a combined key when it
+    fits in int64 (a fifth of a four-key lexsort's time), else the lexsort."""
+    if orientation.size == 0:
+        return Candidates(orientation, cell, mask)
+    low = cell.min(axis=0)
+    dims = [int(d) for d in cell.max(axis=0) - low + 1]
+    if int(orientation.max() + 1) * dims[0] * dims[1] * dims[2] < 2**62:
+        rel = cell - low
+        key = ((orientation * dims[0] + rel[:, 0]) * dims[1] + rel[:, 1]) * dims[2] + rel[:, 2]
+        order = np.argsort(key, kind="stable")
+    else:
+        order = np.lexsort((cell[:, 2], cell[:, 1], cell[:, 0], orientation))
     return Candidates(orientation[order], cell[order], mask[order])
 
 
@@ -111,8 +123,8 @@ def estimate_dense_bytes(grid: VoxelGrid, n_orient: int, h: int, chunk: int) -> 
 
 
 class _Occupancy:
-    """Occupancy of padded linear cell indices: a dense bool table when it is small, else a
-    binary search in the sorted keys of the occupied cells (same answers, bounded memory)."""
+    """Occupancy of padded linear cell indices: a dense bool table when it is small, else the
+    sorted keys of the occupied cells for a binary search (same answers, bounded memory)."""
 
     def __init__(self, lin_occupied: np.ndarray, n_cells: int, use_table: bool) -> None:
         self.keys = np.sort(lin_occupied)
@@ -120,13 +132,6 @@ class _Occupancy:
         if use_table:
             self.table = np.zeros(n_cells, dtype=bool)
             self.table[lin_occupied] = True
-
-    def __getitem__(self, lin: np.ndarray) -> np.ndarray:
-        if self.table is not None:
-            return self.table[lin]
-        pos = np.searchsorted(self.keys, lin)
-        np.minimum(pos, self.keys.size - 1, out=pos)
-        return self.keys[pos] == lin
 
 
 def sparse_candidates(
@@ -171,89 +176,30 @@ def sparse_candidates(
     work = grid.n_occupied * min(n_orient, 4096) * 8 * 6
     occ = _Occupancy(lin_o, n_cells, n_cells <= _table_limit(work, max_bytes))
     off_lin = offsets @ strides  # (K, n)
-    m = grid.n_occupied
-    chunk = max(1, min(n_orient, (1 << 22) // max(m, 1)))
-    out_k, out_cell, out_mask = [], [], []
-    n_out = 0
-    # A candidate's lowest active cup is its anchor; a cup beyond n - min_cups cannot be one.
-    for k0 in range(0, n_orient, chunk):
-        ks = slice(k0, min(n_orient, k0 + chunk))
-        for i in range(n_cups - min_cups + 1):
-            found = _anchored(occ, lin_o, off_lin[ks], i, min_cups)
-            if found is None:
-                continue
-            mi, kl, bits = found
-            n_out += mi.size
-            # Many-cup grippers can anchor several candidates per (cell, orientation): the
-            # output, not only the work arrays, must stay within the budget.
-            if n_out * CANDIDATE_BYTES > max_bytes:
-                mib = n_out * CANDIDATE_BYTES / 2**20
-                raise ResourceLimitError(
-                    f"sparse engine: more than {n_out} candidates ({mib:.0f} MiB) for "
-                    f"{grid.n_occupied} occupied cells and {n_orient} orientations, expected "
-                    f"at most max_memory_bytes = {max_bytes / 2**20:.0f} MiB; choose a larger "
-                    "voxel_size or fewer orientations (a larger angle_step_deg)"
-                )
-            out_k.append(kl + k0)
-            out_cell.append(grid.occupied[mi] - offsets[kl + k0, i])
-            out_mask.append(bits)
-    if not out_k:
+    from planner.compiled import anchored_hits
+
+    max_out = max_bytes // CANDIDATE_BYTES
+    table = occ.table if occ.table is not None else np.zeros(0, dtype=bool)
+    mi, kl, anchor, bits, over = anchored_hits(
+        lin_o, np.ascontiguousarray(off_lin), table, occ.keys, min_cups, max_out
+    )
+    # Many-cup grippers can anchor several candidates per (cell, orientation): the output,
+    # not only the work arrays, must stay within the budget.
+    if over:
+        mib = max_out * CANDIDATE_BYTES / 2**20
+        raise ResourceLimitError(
+            f"sparse engine: more than {max_out} candidates ({mib:.0f} MiB) for "
+            f"{grid.n_occupied} occupied cells and {n_orient} orientations, expected "
+            f"at most max_memory_bytes = {max_bytes / 2**20:.0f} MiB; choose a larger "
+            "voxel_size or fewer orientations (a larger angle_step_deg)"
+        )
+    if not kl.size:
         return Candidates.empty()
-    orientation = np.concatenate(out_k)
-    cell = np.concatenate(out_cell)
-    mask = np.concatenate(out_mask)
+    orientation, cell, mask = kl, grid.occupied[mi] - offsets[kl, anchor], bits
     if same_domain:
         keep = _in_same_domain(cell, grid.shape)
         orientation, cell, mask = orientation[keep], cell[keep], mask[keep]
     return _sorted(orientation, cell, mask)
-
-
-def _anchored(
-    occ: _Occupancy, lin_o: np.ndarray, off_lin: np.ndarray, i: int, min_cups: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """Candidates whose lowest active cup is ``i``: cup i on occupied cell o, TCP at o - off_i.
-
-    ``occ``: padded occupancy; ``lin_o``: (M,) padded linear index of the occupied cells;
-    ``off_lin``: (K, n) linear cup offsets. Returns (occupied row, orientation, bitmask) arrays.
-    """
-    n_cups = off_lin.shape[1]
-    base2d = lin_o[:, None] - off_lin[None, :, i]  # (M, K) padded linear index of the TCP
-    # The first other cup is looked up over the whole (M, K) table; later ones only over the
-    # survivors, which are few because occupied cells are sparse.
-    j0 = 0 if i > 0 else 1
-    hit2d = occ[base2d + off_lin[None, :, j0]]
-    if j0 < i:
-        keep2d = ~hit2d
-    elif n_cups - 1 >= min_cups:  # cups after j0 could still make up for a miss
-        keep2d = np.ones_like(hit2d)
-    else:
-        keep2d = hit2d
-    mi, ki = np.nonzero(keep2d)
-    if mi.size == 0:
-        return None
-    base = base2d[mi, ki]
-    bits = np.full(mi.size, 1 << i, dtype=np.int64)
-    count = np.ones(mi.size, dtype=np.int64)
-    if j0 > i:
-        hit = hit2d[mi, ki]
-        bits |= hit.astype(np.int64) << j0
-        count += hit
-    for j in range(j0 + 1, n_cups):
-        if j == i:
-            continue
-        hit = occ[base + off_lin[ki, j]]
-        if j < i:
-            keep = ~hit
-        else:
-            bits |= hit.astype(np.int64) << j
-            count += hit
-            keep = count + (n_cups - 1 - j) >= min_cups
-        if not keep.all():
-            mi, ki, base, bits, count = mi[keep], ki[keep], base[keep], bits[keep], count[keep]
-        if mi.size == 0:
-            return None
-    sel = count >= min_cups
-    return mi[sel], ki[sel], bits[sel]
 
 
 def decode_decimal(values: np.ndarray, n_digits: int) -> np.ndarray:

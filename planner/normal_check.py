@@ -94,6 +94,23 @@ def check_normals(
             dead = rows[~good]
         no_contact[rows[~touching]] = True
         alive[dead] = False
+    return _verdicts(cands, active, contact, ok_cups, checked, alive, no_contact, min_cups, relax)
+
+
+def _verdicts(
+    cands: Candidates,
+    active: np.ndarray,
+    contact: np.ndarray,
+    ok_cups: np.ndarray,
+    checked: np.ndarray,
+    alive: np.ndarray,
+    no_contact: np.ndarray,
+    min_cups: int,
+    relax: bool,
+) -> CheckedCandidates:
+    """The check's result from its per-cup findings: (C, n) active, contact, ok and checked
+    cups, (C,) alive (not dropped on the way) and no_contact (a checked cup touched nothing)."""
+    n_cups = active.shape[1]
     # Cups checked and found wanting; unchecked cups of a dropped candidate are not blamed.
     failed = active & ~ok_cups & checked
     dropped_c = int(np.count_nonzero(~alive & no_contact))
@@ -129,3 +146,61 @@ def merge_checked(parts: list[CheckedCandidates], n_cups: int) -> CheckedCandida
         np.concatenate([p.passed for p in parts]),
         np.concatenate([p.cup_failed for p in parts]).reshape(-1, n_cups),
     )
+
+
+POINT_BIN_CELLS = 2**24
+"""Most cubes of the compiled check's point bins (their start table is 8 bytes a cube); a
+cloud spread wider (a far outlier) is checked with the KD-tree instead."""
+
+
+def check_normals_binned(
+    cands: Candidates,
+    rotations: np.ndarray,
+    tcp: np.ndarray,
+    cup_positions: np.ndarray,
+    points: np.ndarray,
+    normals: np.ndarray,
+    contact_tol: float,
+    normal_tol_deg: float,
+    min_cups: int,
+    relax: bool,
+) -> CheckedCandidates | None:
+    """:func:`check_normals` by the compiled kernel over points binned in cubes of
+    ``contact_tol``: the same answers (planner/compiled.py). ``rotations``: (K, 3, 3) of the
+    orientations the candidates index; ``tcp``: (C, 3) metres. None when the points spread
+    over more than :data:`POINT_BIN_CELLS` cubes (use :func:`check_normals`)."""
+    from planner.compiled import nearest_checks
+
+    n_cups = cup_positions.shape[0]
+    # Cubes of contact_tol: the nearest point within it lies in the 27 around the centre's.
+    cell = contact_tol
+    lo = points.min(axis=0) if len(points) else np.zeros(3)
+    span = (points.max(axis=0) - lo) / cell if len(points) else np.zeros(3)
+    if not np.all(np.isfinite(span)) or float(np.prod(np.floor(span) + 1)) > POINT_BIN_CELLS:
+        return None
+    dims = (np.floor(span) + 1).astype(np.int64)
+    g = np.minimum(np.floor((points - lo) / cell).astype(np.int64), dims - 1)
+    key = (g[:, 0] * dims[1] + g[:, 1]) * dims[2] + g[:, 2]
+    order = np.argsort(key, kind="stable")
+    starts = np.searchsorted(key[order], np.arange(int(np.prod(dims)) + 1))
+    cos_tol = math.cos(math.radians(normal_tol_deg)) - 1e-12
+    contact, ok, checked, alive, no_contact = nearest_checks(
+        cands.orientation,
+        np.ascontiguousarray(tcp, dtype=np.float64),
+        cands.mask,
+        np.ascontiguousarray(rotations, dtype=np.float64),
+        np.ascontiguousarray(cup_positions, dtype=np.float64),
+        np.ascontiguousarray(points[order], dtype=np.float64),
+        np.ascontiguousarray(normals, dtype=np.float64),
+        order.astype(np.int64),
+        starts.astype(np.int64),
+        lo.astype(np.float64),
+        dims,
+        cell,
+        contact_tol,
+        cos_tol,
+        min_cups,
+        relax,
+    )
+    active = ((cands.mask[:, None] >> np.arange(n_cups)) & 1).astype(bool)
+    return _verdicts(cands, active, contact, ok, checked, alive, no_contact, min_cups, relax)

@@ -19,7 +19,13 @@ from planner.errors import (
 from planner.fallback import TrajectoryCost
 from planner.gripper import Gripper
 from planner.kernels import check_encodable, half_size, kernel_offsets
-from planner.normal_check import CheckedCandidates, check_normals, cup_centers, merge_checked
+from planner.normal_check import (
+    CheckedCandidates,
+    check_normals,
+    check_normals_binned,
+    cup_centers,
+    merge_checked,
+)
 from planner.orientations import Orientations, sample_orientations
 from planner.plan_inputs import check_types, checked_pose
 from planner.points import affordable_points
@@ -213,14 +219,29 @@ def _normal_stage(
             f"{need / 2**20:.0f} MiB, expected at most max_memory_bytes = "
             f"{cfg.max_memory_bytes / 2**20:.0f} MiB; choose a larger voxel_size or angle_step_deg"
         )
-    tree = cKDTree(pts.points)
+    tree: cKDTree | None = None
     parts = []
     for c0 in range(0, cands.count, chunk):
         part = cands.take(slice(c0, c0 + chunk))
-        rot = orients.rotations[part.orientation]
-        centers = cup_centers(rot, grid.centers(part.cell), ctx.gripper.cup_positions)
-        parts.append(
-            check_normals(
+        tcp = grid.centers(part.cell)
+        relax = cfg.normal_check == "relax"
+        found = check_normals_binned(
+            part,
+            orients.rotations,
+            tcp,
+            ctx.gripper.cup_positions,
+            pts.points,
+            pts.normals,
+            cfg.contact_tolerance,
+            cfg.normal_tol_deg,
+            cfg.min_cups,
+            relax,
+        )
+        if found is None:  # points spread too wide to bin: the KD-tree answers the same
+            tree = tree if tree is not None else cKDTree(pts.points)
+            rot = orients.rotations[part.orientation]
+            centers = cup_centers(rot, tcp, ctx.gripper.cup_positions)
+            found = check_normals(
                 part,
                 centers,
                 rot[:, :, 2],
@@ -229,9 +250,9 @@ def _normal_stage(
                 cfg.contact_tolerance,
                 cfg.normal_tol_deg,
                 cfg.min_cups,
-                cfg.normal_check == "relax",
+                relax,
             )
-        )
+        parts.append(found)
     checked = merge_checked(parts, n_cups)
     ctx.artifacts = replace(ctx.artifacts, checked=checked)
     ctx.record(

@@ -1,0 +1,243 @@
+"""Compiled inner loops (numba) of the sparse engine and the normal check.
+
+Both stages visit every (occupied cell, orientation, cup) and stop early: a candidate is
+anchored at its lowest active cup, so a cup below the anchor on an occupied cell ends the
+lookups for that anchor, and the normal check of a candidate stops at its first failing cup. In
+numpy each early stop becomes another filtered copy of the work arrays, and those copies, not
+the lookups, took 85 % of the time (array_4x4 on the real scene: 1.0 s for the engine and as
+much for the check). Here each early stop is a ``break``. The answers are the same, element
+for element, as the references the tests compare them with: the paper's dense engine and a
+brute force for the hits, and the KD-tree check (planner/normal_check.py ``check_normals``,
+which also serves points too widely spread to bin) for the normal check.
+
+Kernels are compiled on first use and cached on disk (``cache=True``), so a process pays the
+compilation (about a second) only the first time on a machine.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, inline="always")
+def _occupied(lin: np.int64, table: np.ndarray, keys: np.ndarray) -> bool:
+    """Whether a padded linear cell index is occupied: the dense table when it has entries,
+    else a binary search in the sorted keys."""
+    if table.size:
+        return table[lin]
+    lo, hi = 0, keys.size
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if keys[mid] < lin:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo < keys.size and keys[lo] == lin
+
+
+@njit(cache=True)
+def anchored_hits(
+    lin_o: np.ndarray,
+    off_lin: np.ndarray,
+    table: np.ndarray,
+    keys: np.ndarray,
+    min_cups: int,
+    max_out: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Every (orientation k, TCP) where at least ``min_cups`` cups land on occupied cells.
+
+    ``lin_o``: (M,) padded linear index of the occupied cells; ``off_lin``: (K, n) linear cup
+    offsets from the TCP; ``table``: (cells,) bool occupancy of the padded cells, or empty,
+    then ``keys`` (M,) the sorted linear indices of the occupied cells. Returns the anchor
+    cell's row, the orientation, the anchor cup and the bitmask of each hit, and whether more
+    than ``max_out`` hits were found (then the output stops there).
+    """
+    m_cells = lin_o.size
+    n_orient, n_cups = off_lin.shape
+    cap = 1024
+    out_m = np.empty(cap, np.int64)
+    out_k = np.empty(cap, np.int64)
+    out_i = np.empty(cap, np.int64)
+    out_b = np.empty(cap, np.int64)
+    n = 0
+    over = False
+    for k in range(n_orient):
+        if over:
+            break
+        for m in range(m_cells):
+            if over:
+                break
+            for i in range(n_cups - min_cups + 1):
+                base = lin_o[m] - off_lin[k, i]
+                lower_empty = True
+                for j in range(i):
+                    if _occupied(base + off_lin[k, j], table, keys):
+                        lower_empty = False
+                        break
+                if not lower_empty:
+                    continue
+                bits = np.int64(1) << i
+                count = 1
+                for j in range(i + 1, n_cups):
+                    if count + (n_cups - j) < min_cups:
+                        break
+                    if _occupied(base + off_lin[k, j], table, keys):
+                        bits |= np.int64(1) << j
+                        count += 1
+                if count < min_cups:
+                    continue
+                if n == max_out:
+                    over = True
+                    break
+                if n == cap:
+                    cap *= 2
+                    out_m = _grow(out_m, cap)
+                    out_k = _grow(out_k, cap)
+                    out_i = _grow(out_i, cap)
+                    out_b = _grow(out_b, cap)
+                out_m[n] = m
+                out_k[n] = k
+                out_i[n] = i
+                out_b[n] = bits
+                n += 1
+    return out_m[:n], out_k[:n], out_i[:n], out_b[:n], over
+
+
+@njit(cache=True)
+def _grow(a: np.ndarray, cap: int) -> np.ndarray:
+    b = np.empty(cap, a.dtype)
+    b[: a.size] = a
+    return b
+
+
+@njit(cache=True)
+def _scan(
+    c: np.ndarray, points: np.ndarray, s0: int, s1: int, best: float, best_j: int
+) -> tuple[float, int]:
+    """Nearest of the points[s0:s1] (sorted by cube) to ``c`` if nearer than ``best`` (squared
+    metres); of two at one distance (which measured data never shows) the one met first."""
+    for s in range(s0, s1):
+        dx = points[s, 0] - c[0]
+        dy = points[s, 1] - c[1]
+        dz = points[s, 2] - c[2]
+        d2 = dx * dx + dy * dy + dz * dz
+        if d2 < best or (d2 == best and best_j >= 0 and s < best_j):
+            best, best_j = d2, s
+    return best, best_j
+
+
+@njit(cache=True)
+def _gap(c: float, start: float, cell: float) -> float:
+    """Distance along one axis from ``c`` to the cube [start, start + cell]."""
+    if c < start:
+        return start - c
+    if c > start + cell:
+        return c - start - cell
+    return 0.0
+
+
+@njit(cache=True)
+def nearest_checks(
+    orientation: np.ndarray,
+    tcp: np.ndarray,
+    mask: np.ndarray,
+    rotations: np.ndarray,
+    cup_positions: np.ndarray,
+    points: np.ndarray,
+    normals: np.ndarray,
+    order: np.ndarray,
+    starts: np.ndarray,
+    lo: np.ndarray,
+    dims: np.ndarray,
+    cell: float,
+    contact_tol: float,
+    cos_tol: float,
+    min_cups: int,
+    relax: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The normal check's per-cup verdicts for C candidates, as ``check_normals`` finds them.
+
+    ``orientation``: (C,); ``tcp``: (C, 3) metres; ``mask``: (C,) active cups;
+    ``rotations``: (K, 3, 3); ``cup_positions``: (n, 3). ``points`` (N, 3) are the affordable
+    points sorted by cube (cubes of ``cell`` metres from ``lo`` over ``dims``), ``order`` their
+    original indices and ``starts`` (cubes + 1,) where each cube's run begins; ``normals``
+    (N, 3) are in the original order. The nearest point within ``contact_tol`` (strictly, as
+    scipy's KD-tree) must have a normal with -n . approach >= ``cos_tol``.
+
+    Returns contact (C, n) int64 (-1: none or not checked), ok (C, n), checked (C, n),
+    alive (C,) and no_contact (C,) bool.
+    """
+    n_c = orientation.size
+    n_cups = cup_positions.shape[0]
+    contact = np.full((n_c, n_cups), -1, np.int64)
+    ok = np.zeros((n_c, n_cups), np.bool_)
+    checked = np.zeros((n_c, n_cups), np.bool_)
+    alive = np.ones(n_c, np.bool_)
+    no_contact = np.zeros(n_c, np.bool_)
+    reach = int(np.ceil(contact_tol / cell))
+    tol2 = contact_tol * contact_tol
+    c = np.empty(3)
+    for r in range(n_c):
+        rot = rotations[orientation[r]]
+        a0, a1, a2 = rot[0, 2], rot[1, 2], rot[2, 2]
+        n_active = 0
+        for i in range(n_cups):
+            if (mask[r] >> i) & 1:
+                n_active += 1
+        n_ok = 0
+        seen = 0
+        for i in range(n_cups):
+            if not (mask[r] >> i) & 1:
+                continue
+            seen += 1
+            for d in range(3):
+                c[d] = (
+                    rot[d, 0] * cup_positions[i, 0]
+                    + rot[d, 1] * cup_positions[i, 1]
+                    + rot[d, 2] * cup_positions[i, 2]
+                    + tcp[r, d]
+                )
+            best, best_j = tol2, -1
+            g0 = int(np.floor((c[0] - lo[0]) / cell))
+            g1 = int(np.floor((c[1] - lo[1]) / cell))
+            g2 = int(np.floor((c[2] - lo[2]) / cell))
+            # The cube holding the centre first: its nearest point bounds the search at once.
+            if 0 <= g0 < dims[0] and 0 <= g1 < dims[1] and 0 <= g2 < dims[2]:
+                q = (g0 * dims[1] + g1) * dims[2] + g2
+                best, best_j = _scan(c, points, starts[q], starts[q + 1], best, best_j)
+            for x in range(max(g0 - reach, 0), min(g0 + reach + 1, dims[0])):
+                gx = _gap(c[0], lo[0] + x * cell, cell)
+                for y in range(max(g1 - reach, 0), min(g1 + reach + 1, dims[1])):
+                    gy = _gap(c[1], lo[1] + y * cell, cell)
+                    if gx * gx + gy * gy >= best:
+                        continue
+                    for z in range(max(g2 - reach, 0), min(g2 + reach + 1, dims[2])):
+                        if x == g0 and y == g1 and z == g2:
+                            continue
+                        gz = _gap(c[2], lo[2] + z * cell, cell)
+                        if gx * gx + gy * gy + gz * gz >= best:
+                            continue
+                        q = (x * dims[1] + y) * dims[2] + z
+                        best, best_j = _scan(c, points, starts[q], starts[q + 1], best, best_j)
+            if best_j >= 0:
+                best_j = order[best_j]
+            checked[r, i] = True
+            good = False
+            if best_j >= 0:
+                contact[r, i] = best_j
+                cos = -(normals[best_j, 0] * a0 + normals[best_j, 1] * a1 + normals[best_j, 2] * a2)
+                good = cos >= cos_tol
+            else:
+                no_contact[r] = True
+            ok[r, i] = good
+            if good:
+                n_ok += 1
+            if relax:
+                if n_ok + (n_active - seen) < min_cups:
+                    alive[r] = False
+                    break
+            elif not good:
+                alive[r] = False
+                break
+    return contact, ok, checked, alive, no_contact
