@@ -78,3 +78,81 @@ def test_a_check_in_chunks_is_the_check_of_the_whole(real_scene) -> None:  # typ
             assert np.array_equal(getattr(merged, field), getattr(whole, field))
         counts = ("dropped_no_contact", "dropped_normal", "relaxed")
         assert [getattr(merged, k) for k in counts] == [getattr(whole, k) for k in counts]
+
+
+def _same_check(a, b) -> None:  # type: ignore[no-untyped-def]
+    for field in ("orientation", "cell", "mask"):
+        assert np.array_equal(getattr(a.candidates, field), getattr(b.candidates, field))
+    for field in ("contact", "passed", "cup_failed"):
+        assert np.array_equal(getattr(a, field), getattr(b, field)), field
+    counts = ("dropped_no_contact", "dropped_normal", "relaxed")
+    assert [getattr(a, k) for k in counts] == [getattr(b, k) for k in counts]
+
+
+def test_the_compiled_check_answers_as_the_kd_tree_on_the_real_scene(real_scene) -> None:  # type: ignore[no-untyped-def]
+    from planner import Gripper, PlannerConfig, plan
+    from planner.normal_check import check_normals_binned
+
+    g = Gripper.load("four_cup")
+    r = plan(real_scene, g, PlannerConfig(contact=False))
+    a = r.artifacts
+    assert a.candidates is not None and a.orientations is not None and a.grid is not None
+    cands, rots = a.candidates, a.orientations.rotations
+    tcp = a.grid.centers(cands.cell)
+    centers = cup_centers(rots[cands.orientation], tcp, g.cup_positions)
+    tree = cKDTree(a.points.points)
+    for relax in (False, True):
+        ref = check_normals(
+            cands, centers, rots[cands.orientation][:, :, 2], tree, a.points.normals,
+            0.0087, 15.0, 2, relax,
+        )  # fmt: skip
+        got = check_normals_binned(
+            cands, rots, tcp, g.cup_positions, a.points.points, a.points.normals,
+            0.0087, 15.0, 2, relax,
+        )  # fmt: skip
+        assert got is not None and ref.candidates.count > 100
+        _same_check(got, ref)
+
+
+def test_the_compiled_check_answers_as_the_kd_tree_on_random_clouds() -> None:
+    """Random clouds and candidates around them, several tolerances, both modes."""
+    from planner.normal_check import check_normals_binned
+    from planner.orientations import rotation
+
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        pts = rng.uniform(-0.05, 0.05, (rng.integers(5, 400), 3))
+        nrm = rng.normal(size=pts.shape)
+        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+        nrm[rng.random(len(nrm)) < 0.1] = 0.0  # unknown normals never pass
+        k = 7
+        rots = rotation(rng.uniform(0, 6.3, k), rng.uniform(0, 1.0, k), rng.uniform(0, 6.3, k))
+        cups = rng.uniform(-0.03, 0.03, (int(rng.integers(2, 6)), 3))
+        n_c = 300
+        cands = Candidates(
+            rng.integers(0, k, n_c),
+            np.zeros((n_c, 3), np.int64),
+            rng.integers(1, 2 ** cups.shape[0], n_c),
+        )
+        tcp = rng.uniform(-0.06, 0.06, (n_c, 3))
+        centers = cup_centers(rots[cands.orientation], tcp, cups)
+        for tol, deg, relax in ((0.004, 40.0, False), (0.01, 60.0, True), (0.02, 80.0, False)):
+            ref = check_normals(
+                cands, centers, rots[cands.orientation][:, :, 2], cKDTree(pts), nrm,
+                tol, deg, 1, relax,
+            )  # fmt: skip
+            got = check_normals_binned(cands, rots, tcp, cups, pts, nrm, tol, deg, 1, relax)
+            assert got is not None
+            _same_check(got, ref)
+
+
+def test_points_too_widely_spread_to_bin_are_left_to_the_kd_tree() -> None:
+    from planner.normal_check import check_normals_binned
+
+    pts = np.array([[0.0, 0, 0.5], [5000.0, 5000.0, 5000.0]])
+    cands = Candidates(np.zeros(1, np.int64), np.zeros((1, 3), np.int64), np.array([0b11]))
+    out = check_normals_binned(
+        cands, np.eye(3)[None], np.zeros((1, 3)), np.zeros((2, 3)), pts, -np.eye(3)[[2, 2]],
+        0.001, 15.0, 2, False,
+    )  # fmt: skip
+    assert out is None
