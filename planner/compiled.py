@@ -175,7 +175,6 @@ def nearest_checks(
     checked = np.zeros((n_c, n_cups), np.bool_)
     alive = np.ones(n_c, np.bool_)
     no_contact = np.zeros(n_c, np.bool_)
-    reach = int(np.ceil(contact_tol / cell))
     tol2 = contact_tol * contact_tol
     c = np.empty(3)
     for r in range(n_c):
@@ -206,13 +205,21 @@ def nearest_checks(
             if 0 <= g0 < dims[0] and 0 <= g1 < dims[1] and 0 <= g2 < dims[2]:
                 q = (g0 * dims[1] + g1) * dims[2] + g2
                 best, best_j = _scan(c, points, starts[q], starts[q + 1], best, best_j)
-            for x in range(max(g0 - reach, 0), min(g0 + reach + 1, dims[0])):
+            # Only cubes within the best distance so far can hold a nearer point.
+            rb = np.sqrt(best)
+            x0 = max(int(np.floor((c[0] - rb - lo[0]) / cell)), 0)
+            x1 = min(int(np.floor((c[0] + rb - lo[0]) / cell)) + 1, dims[0])
+            y0 = max(int(np.floor((c[1] - rb - lo[1]) / cell)), 0)
+            y1 = min(int(np.floor((c[1] + rb - lo[1]) / cell)) + 1, dims[1])
+            z0 = max(int(np.floor((c[2] - rb - lo[2]) / cell)), 0)
+            z1 = min(int(np.floor((c[2] + rb - lo[2]) / cell)) + 1, dims[2])
+            for x in range(x0, x1):
                 gx = _gap(c[0], lo[0] + x * cell, cell)
-                for y in range(max(g1 - reach, 0), min(g1 + reach + 1, dims[1])):
+                for y in range(y0, y1):
                     gy = _gap(c[1], lo[1] + y * cell, cell)
                     if gx * gx + gy * gy >= best:
                         continue
-                    for z in range(max(g2 - reach, 0), min(g2 + reach + 1, dims[2])):
+                    for z in range(z0, z1):
                         if x == g0 and y == g1 and z == g2:
                             continue
                         gz = _gap(c[2], lo[2] + z * cell, cell)

@@ -94,12 +94,11 @@ def check_normals(
             dead = rows[~good]
         no_contact[rows[~touching]] = True
         alive[dead] = False
-    return _verdicts(cands, active, contact, ok_cups, checked, alive, no_contact, min_cups, relax)
+    return _verdicts(cands, contact, ok_cups, checked, alive, no_contact, min_cups, relax)
 
 
 def _verdicts(
     cands: Candidates,
-    active: np.ndarray,
     contact: np.ndarray,
     ok_cups: np.ndarray,
     checked: np.ndarray,
@@ -108,11 +107,12 @@ def _verdicts(
     min_cups: int,
     relax: bool,
 ) -> CheckedCandidates:
-    """The check's result from its per-cup findings: (C, n) active, contact, ok and checked
-    cups, (C,) alive (not dropped on the way) and no_contact (a checked cup touched nothing)."""
-    n_cups = active.shape[1]
+    """The check's result from its per-cup findings: (C, n) contact, ok and checked cups (only
+    active ones are checked), (C,) alive (not dropped on the way) and no_contact (a checked cup
+    touched nothing)."""
+    n_cups = contact.shape[1]
     # Cups checked and found wanting; unchecked cups of a dropped candidate are not blamed.
-    failed = active & ~ok_cups & checked
+    failed = checked & ~ok_cups
     dropped_c = int(np.count_nonzero(~alive & no_contact))
     dropped_n = int(np.count_nonzero(~alive & ~no_contact))
     if relax:
@@ -171,7 +171,6 @@ def check_normals_binned(
     over more than :data:`POINT_BIN_CELLS` cubes (use :func:`check_normals`)."""
     from planner.compiled import nearest_checks
 
-    n_cups = cup_positions.shape[0]
     # Cubes of contact_tol: the nearest point within it lies in the 27 around the centre's.
     cell = contact_tol
     lo = points.min(axis=0) if len(points) else np.zeros(3)
@@ -202,5 +201,4 @@ def check_normals_binned(
         min_cups,
         relax,
     )
-    active = ((cands.mask[:, None] >> np.arange(n_cups)) & 1).astype(bool)
-    return _verdicts(cands, active, contact, ok, checked, alive, no_contact, min_cups, relax)
+    return _verdicts(cands, contact, ok, checked, alive, no_contact, min_cups, relax)
