@@ -248,3 +248,62 @@ def nearest_checks(
                 alive[r] = False
                 break
     return contact, ok, checked, alive, no_contact
+
+
+@njit(cache=True)
+def greedy_suppress(
+    order: np.ndarray,
+    positions: np.ndarray,
+    rotations: np.ndarray,
+    distance: float,
+    limit: float,
+    sorted_rows: np.ndarray,
+    starts: np.ndarray,
+    lo: np.ndarray,
+    dims: np.ndarray,
+    cube: float,
+) -> np.ndarray:
+    """Greedy non-maximum suppression over ``order`` (planner/ranking.py ``suppress``): a
+    grasp within ``distance`` metres (inclusive, as scipy's ball query) and ``limit`` radians
+    (plus 1e-9) of a better kept one is folded into it. ``positions`` (C, 3) are binned in
+    cubes of ``cube`` (a hair over ``distance``, so that a neighbour lies in the 27 cubes
+    around even where rounding puts it on a cube's face) from ``lo`` over ``dims``: ``sorted_rows`` lists the rows cube by
+    cube and ``starts`` (cubes + 1,) where each cube's run begins. Returns the kept rows."""
+    n = order.size
+    rank = np.empty(positions.shape[0], np.int64)
+    for r in range(n):
+        rank[order[r]] = r
+    suppressed = np.zeros(positions.shape[0], np.bool_)
+    kept = np.empty(n, np.int64)
+    n_kept = 0
+    r2 = distance * distance
+    for r in range(n):
+        a = order[r]
+        if suppressed[a]:
+            continue
+        kept[n_kept] = a
+        n_kept += 1
+        g0 = int(np.floor((positions[a, 0] - lo[0]) / cube))
+        g1 = int(np.floor((positions[a, 1] - lo[1]) / cube))
+        g2 = int(np.floor((positions[a, 2] - lo[2]) / cube))
+        for x in range(max(g0 - 1, 0), min(g0 + 2, dims[0])):
+            for y in range(max(g1 - 1, 0), min(g1 + 2, dims[1])):
+                for z in range(max(g2 - 1, 0), min(g2 + 2, dims[2])):
+                    q = (x * dims[1] + y) * dims[2] + z
+                    for s in range(starts[q], starts[q + 1]):
+                        b = sorted_rows[s]
+                        if rank[b] <= r or suppressed[b]:
+                            continue
+                        dx = positions[a, 0] - positions[b, 0]
+                        dy = positions[a, 1] - positions[b, 1]
+                        dz = positions[a, 2] - positions[b, 2]
+                        if dx * dx + dy * dy + dz * dz > r2:
+                            continue
+                        tr = 0.0
+                        for i in range(3):
+                            for j in range(3):
+                                tr += rotations[a, i, j] * rotations[b, i, j]
+                        cos = min(max((tr - 1.0) / 2.0, -1.0), 1.0)
+                        if np.arccos(cos) <= limit + 1e-9:
+                            suppressed[b] = True
+    return kept[:n_kept]

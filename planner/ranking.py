@@ -135,6 +135,24 @@ def suppress(
     ``angle_deg`` of a better kept one is folded into it. Returns the kept indices in order."""
     if order.size == 0:
         return order
+    cube = distance * (1 + 1e-6)
+    binned = _bin_positions(positions, cube)
+    if binned is not None:  # compiled: one pass, no Python loop over the candidates
+        from planner.compiled import greedy_suppress
+
+        rows, starts, lo, dims = binned
+        return greedy_suppress(
+            np.asarray(order, np.int64),
+            np.ascontiguousarray(positions, dtype=np.float64),
+            np.ascontiguousarray(rotations, dtype=np.float64),
+            distance,
+            math.radians(angle_deg),
+            rows,
+            starts,
+            lo,
+            dims,
+            cube,
+        )
     tree = cKDTree(positions)
     rank = np.empty(order.size, dtype=np.int64)
     rank[order] = np.arange(order.size)
@@ -151,3 +169,24 @@ def suppress(
             close = rotation_angle(rotations[idx][None], rotations[near]) <= limit + 1e-9
             suppressed[near[close]] = True
     return np.asarray(kept, dtype=np.int64)
+
+
+MAX_NMS_CUBES = 2**24
+"""Most cubes the compiled suppression bins positions into; wider spreads use the KD-tree."""
+
+
+def _bin_positions(
+    positions: np.ndarray, cube: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """(C, 3) positions binned in cubes of ``cube`` metres: rows cube by cube, each cube's
+    start (cubes + 1,), the origin (3,) and the cubes per axis (3,); None when too many."""
+    lo = positions.min(axis=0)
+    span = np.floor((positions.max(axis=0) - lo) / cube) + 1
+    if not np.all(np.isfinite(span)) or float(np.prod(span)) > MAX_NMS_CUBES:
+        return None
+    dims = span.astype(np.int64)
+    g = np.minimum(np.floor((positions - lo) / cube).astype(np.int64), dims - 1)
+    key = (g[:, 0] * dims[1] + g[:, 1]) * dims[2] + g[:, 2]
+    rows = np.argsort(key, kind="stable").astype(np.int64)
+    starts = np.searchsorted(key[rows], np.arange(int(np.prod(dims)) + 1)).astype(np.int64)
+    return rows, starts, lo.astype(np.float64), dims

@@ -75,3 +75,28 @@ def test_suppression_folds_near_duplicates() -> None:
     rot[3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]  # near in space but turned 30 degrees
     kept = suppress(np.arange(4), pos, rot, 0.01, 10.0)
     assert kept.tolist() == [0, 2, 3]
+
+
+def test_compiled_suppression_keeps_what_the_kd_tree_loop_keeps(real_scene, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The compiled NMS folds exactly as the reference loop over KD-tree ball queries, on the
+    real scene's lattice poses (whose distances and angles sit on the thresholds) and on
+    random poses."""
+    import planner.ranking as ranking
+    from planner import Gripper, PlannerConfig, plan
+    from planner.orientations import rotation
+
+    r = plan(real_scene, Gripper.load("four_cup"), PlannerConfig(contact=False))
+    assert r.ranked is not None
+    rng = np.random.default_rng(3)
+    k = 400
+    cases = [(r.ranked.positions, r.ranked.rotations, np.arange(r.ranked.count))]
+    rots = rotation(rng.uniform(0, 0.4, k), rng.uniform(0, 0.4, k), rng.uniform(0, 0.4, k))
+    cases.append((rng.uniform(-0.03, 0.03, (k, 3)), rots, rng.permutation(k)))
+    for pos, rot, order in cases:
+        for d, a in ((0.01, 10.0), (0.005, 10.0), (0.02, 30.0)):
+            fast = ranking.suppress(order, pos, rot, d, a)
+            with monkeypatch.context() as m:
+                m.setattr(ranking, "_bin_positions", lambda p, c: None)
+                slow = ranking.suppress(order, pos, rot, d, a)
+            assert 0 < len(slow) < len(order)
+            assert np.array_equal(fast, slow)
