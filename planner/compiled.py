@@ -267,8 +267,9 @@ def greedy_suppress(
     grasp within ``distance`` metres (inclusive, as scipy's ball query) and ``limit`` radians
     (plus 1e-9) of a better kept one is folded into it. ``positions`` (C, 3) are binned in
     cubes of ``cube`` (a hair over ``distance``, so that a neighbour lies in the 27 cubes
-    around even where rounding puts it on a cube's face) from ``lo`` over ``dims``: ``sorted_rows`` lists the rows cube by
-    cube and ``starts`` (cubes + 1,) where each cube's run begins. Returns the kept rows."""
+    around even where rounding puts it on a cube's face) from ``lo`` over ``dims``:
+    ``sorted_rows`` lists the rows cube by cube and ``starts`` (cubes + 1,) where each cube's
+    run begins. Returns the kept rows."""
     n = order.size
     rank = np.empty(positions.shape[0], np.int64)
     for r in range(n):

@@ -153,6 +153,31 @@ POINT_BIN_CELLS = 2**24
 cloud spread wider (a far outlier) is checked with the KD-tree instead."""
 
 
+DENSE_CUBE_POINTS = 80
+"""Points a point lies with, on average, in its cube of contact_tol, beyond which the compiled
+check bins in cubes of half that (measured: 20 % faster on a bin seen from 0.55 m, 25 %
+slower on the real scene, where the average is 48)."""
+
+
+def _bin(
+    points: np.ndarray, cell: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """(N, 3) points binned in cubes of ``cell`` metres: the point order cube by cube, each
+    cube's start (cubes + 1,), the origin (3,) and the cubes per axis (3,); None when they
+    would be more than :data:`POINT_BIN_CELLS`."""
+    lo = points.min(axis=0) if len(points) else np.zeros(3)
+    span = (points.max(axis=0) - lo) / cell if len(points) else np.zeros(3)
+    if not np.all(np.isfinite(span)) or float(np.prod(np.floor(span) + 1)) > POINT_BIN_CELLS:
+        return None
+    dims = (np.floor(span) + 1).astype(np.int64)
+    g = np.minimum(np.floor((points - lo) / cell).astype(np.int64), dims - 1)
+    key = (g[:, 0] * dims[1] + g[:, 1]) * dims[2] + g[:, 2]
+    order = np.argsort(key, kind="stable").astype(np.int64)
+    counts = np.bincount(key, minlength=int(np.prod(dims)))
+    starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    return order, starts, lo.astype(np.float64), dims
+
+
 def check_normals_binned(
     cands: Candidates,
     rotations: np.ndarray,
@@ -166,22 +191,24 @@ def check_normals_binned(
     relax: bool,
 ) -> CheckedCandidates | None:
     """:func:`check_normals` by the compiled kernel over points binned in cubes of
-    ``contact_tol``: the same answers (planner/compiled.py). ``rotations``: (K, 3, 3) of the
-    orientations the candidates index; ``tcp``: (C, 3) metres. None when the points spread
-    over more than :data:`POINT_BIN_CELLS` cubes (use :func:`check_normals`)."""
+    ``contact_tol`` (half that for dense clouds), the same answers (planner/compiled.py).
+    ``rotations``: (K, 3, 3) of the orientations the candidates index; ``tcp``: (C, 3)
+    metres. None when the points spread over more than :data:`POINT_BIN_CELLS` cubes (use
+    :func:`check_normals`)."""
     from planner.compiled import nearest_checks
 
-    # Cubes of contact_tol: the nearest point within it lies in the 27 around the centre's.
-    cell = contact_tol
-    lo = points.min(axis=0) if len(points) else np.zeros(3)
-    span = (points.max(axis=0) - lo) / cell if len(points) else np.zeros(3)
-    if not np.all(np.isfinite(span)) or float(np.prod(np.floor(span) + 1)) > POINT_BIN_CELLS:
+    binned = _bin(points, contact_tol)
+    if binned is None:
         return None
-    dims = (np.floor(span) + 1).astype(np.int64)
-    g = np.minimum(np.floor((points - lo) / cell).astype(np.int64), dims - 1)
-    key = (g[:, 0] * dims[1] + g[:, 1]) * dims[2] + g[:, 2]
-    order = np.argsort(key, kind="stable")
-    starts = np.searchsorted(key[order], np.arange(int(np.prod(dims)) + 1))
+    order, starts, lo, dims = binned
+    counts = np.diff(starts)
+    cell = contact_tol
+    # A dense cloud (a camera close to the bin) puts over a hundred points in a cube of
+    # contact_tol: halve the cubes there, the search then scans a quarter of the points.
+    if (counts * counts).sum() > DENSE_CUBE_POINTS * max(len(points), 1):
+        finer = _bin(points, contact_tol / 2)
+        if finer is not None:
+            (order, starts, lo, dims), cell = finer, contact_tol / 2
     cos_tol = math.cos(math.radians(normal_tol_deg)) - 1e-12
     contact, ok, checked, alive, no_contact = nearest_checks(
         cands.orientation,
@@ -191,9 +218,9 @@ def check_normals_binned(
         np.ascontiguousarray(cup_positions, dtype=np.float64),
         np.ascontiguousarray(points[order], dtype=np.float64),
         np.ascontiguousarray(normals, dtype=np.float64),
-        order.astype(np.int64),
-        starts.astype(np.int64),
-        lo.astype(np.float64),
+        order,
+        starts,
+        lo,
         dims,
         cell,
         contact_tol,

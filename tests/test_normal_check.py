@@ -156,3 +156,31 @@ def test_points_too_widely_spread_to_bin_are_left_to_the_kd_tree() -> None:
         0.001, 15.0, 2, False,
     )  # fmt: skip
     assert out is None
+
+
+def test_the_compiled_check_on_a_dense_cloud_bins_finer_and_answers_the_same() -> None:
+    from planner import normal_check
+    from planner.normal_check import check_normals_binned
+
+    rng = np.random.default_rng(11)
+    pts = rng.uniform(-0.01, 0.01, (20000, 3))
+    nrm = rng.normal(size=pts.shape)
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    binned = normal_check._bin(pts, 0.01)
+    assert binned is not None
+    starts = binned[1]
+    counts = np.diff(starts)
+    assert (counts * counts).sum() > normal_check.DENSE_CUBE_POINTS * len(pts)
+    rots = np.stack([np.eye(3)] * 3)
+    cups = np.array([[0.004, 0, 0], [-0.004, 0, 0]])
+    cands = Candidates(rng.integers(0, 3, 500), np.zeros((500, 3), np.int64), np.full(500, 3))
+    tcp = rng.uniform(-0.012, 0.012, (500, 3))
+    centers = cup_centers(rots[cands.orientation], tcp, cups)
+    for relax in (False, True):
+        ref = check_normals(
+            cands, centers, rots[cands.orientation][:, :, 2], cKDTree(pts), nrm,
+            0.01, 60.0, 1, relax,
+        )  # fmt: skip
+        got = check_normals_binned(cands, rots, tcp, cups, pts, nrm, 0.01, 60.0, 1, relax)
+        assert got is not None and 0 < ref.candidates.count < 500
+        _same_check(got, ref)
