@@ -308,3 +308,22 @@ def greedy_suppress(
                         if np.arccos(cos) <= limit + 1e-9:
                             suppressed[b] = True
     return kept[:n_kept]
+
+
+@njit(cache=True)
+def rotate_add(rotations: np.ndarray, positions: np.ndarray, cups: np.ndarray) -> np.ndarray:
+    """C_i = R C0_i + t for (C, 3, 3) rotations, (C, 3) positions and (n, 3) cups: (C, n, 3).
+    A (3C, 3) x (3, n) product with k = 3 leaves BLAS idle and the transposed copy costs
+    more than the arithmetic; this writes each centre once."""
+    n_c, n = rotations.shape[0], cups.shape[0]
+    out = np.empty((n_c, n, 3))
+    for c in range(n_c):
+        for i in range(n):
+            for d in range(3):
+                out[c, i, d] = (
+                    rotations[c, d, 0] * cups[i, 0]
+                    + rotations[c, d, 1] * cups[i, 1]
+                    + rotations[c, d, 2] * cups[i, 2]
+                    + positions[c, d]
+                )
+    return out

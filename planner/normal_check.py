@@ -41,10 +41,13 @@ def cup_centers(
     rotations: np.ndarray, positions: np.ndarray, cup_positions: np.ndarray
 ) -> np.ndarray:
     """C_i = R C0_i + t: (C, 3, 3), (C, 3), (n, 3) -> (C, n, 3) metres."""
-    c, n = rotations.shape[0], cup_positions.shape[0]
-    # One (3C, 3) x (3, n) product: a small-operand einsum is ten times slower.
-    rotated = (rotations.reshape(-1, 3) @ cup_positions.T).reshape(c, 3, n)
-    return rotated.transpose(0, 2, 1) + positions[:, None, :]
+    from planner.compiled import rotate_add
+
+    return rotate_add(
+        np.ascontiguousarray(rotations, dtype=np.float64),
+        np.ascontiguousarray(positions, dtype=np.float64),
+        np.ascontiguousarray(cup_positions, dtype=np.float64),
+    )
 
 
 def check_normals(
