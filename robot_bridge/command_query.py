@@ -55,8 +55,14 @@ def ask(
     def timed_out() -> CycleStoppedError:
         return fault("timeout", f"{who} controller did not answer within {timeout:.1f} s")
 
+    import zenoh
+
     replies: queue.Queue[Any] = queue.Queue()
-    zenoh_session.get(key, replies.put, payload=msg.to_json(), timeout=timeout)
+    # A plain callable would run in a Python thread that zenoh-python starts for each get: the
+    # start and the GIL hand-offs cost 0.3 ms at the median and up to 4 ms. ``put`` is quick
+    # enough to run in Zenoh's own receiving thread.
+    handler = zenoh.handlers.Callback(replies.put, indirect=False)
+    zenoh_session.get(key, handler, payload=msg.to_json(), timeout=timeout)
     end = time.monotonic() + timeout
     while True:
         if abort_reason is not None:
