@@ -49,6 +49,9 @@ class SimValve(SimController):
         self.contact_tol = contact_tol
         self.settle_s = 0.05
         self.tree: cKDTree | None = None
+        # The last answer of ``_touching`` and what it was computed for.
+        self._touch_seen: tuple[bytes, float, cKDTree, CellConfig] | None = None
+        self._touch: tuple[np.ndarray, list[int]] = (np.zeros(0, dtype=bool), [])
         self.set_scene(scene)
         self.T_camera_base = inverse(cell.T_base_camera)
         self._lock = threading.Lock()
@@ -121,10 +124,23 @@ class SimValve(SimController):
         (0: none or unknown)."""
         if self.tree is None:
             return np.zeros(self.n, dtype=bool), [0] * self.n
-        d, k = self.tree.query(self.cup_centers(), distance_upper_bound=self.contact_tol)
-        touching = np.isfinite(d)
-        objs = [int(self.point_obj[j]) if t else 0 for t, j in zip(touching, k, strict=True)]
-        return touching, objs
+        # FK and the tree query take 0.3 ms, inside every valve ack and state; they change only
+        # with the joints, the tolerance, the scene (its tree) or the gripper (the cell).
+        q, seen = self.q.tobytes(), self._touch_seen
+        if (
+            seen is None
+            or seen[0] != q
+            or seen[1] != self.contact_tol
+            or seen[2] is not self.tree
+            or seen[3] is not self.cell
+        ):
+            d, k = self.tree.query(self.cup_centers(), distance_upper_bound=self.contact_tol)
+            touching = np.isfinite(d)
+            objs = [int(self.point_obj[j]) if t else 0 for t, j in zip(touching, k, strict=True)]
+            self._touch_seen = (q, self.contact_tol, self.tree, self.cell)
+            self._touch = (touching, objs)
+        touching, objs = self._touch
+        return touching.copy(), list(objs)
 
     def cups_state(self) -> dict[str, dict[str, Any]]:
         with self._lock:
