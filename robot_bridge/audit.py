@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from robot_bridge.sqlite_store import open_sqlite
+from robot_bridge.sqlite_store import Checkpointer, open_sqlite
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS events (
@@ -139,6 +139,7 @@ class AuditLog:
         self._db = open_sqlite(self.path, "FULL")
         self._synced = True
         self._db.executescript(SCHEMA)
+        self._checkpointer = Checkpointer(self.path, self._db)
 
     def append(
         self,
@@ -164,6 +165,7 @@ class AuditLog:
                 "VALUES (?, ?, ?, ?, ?, ?)",
                 (time.time(), kind, plan_id, command_id, session, body),
             )
+            self._checkpointer.committed()
             return int(cur.lastrowid or 0)
 
     def events(
@@ -241,6 +243,7 @@ class AuditLog:
         return out
 
     def close(self) -> None:
+        self._checkpointer.close()
         with self._lock:
             if not self._synced:  # the queued rows reach the disk before the log closes
                 self._db.execute("PRAGMA synchronous=FULL")

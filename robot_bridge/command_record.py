@@ -23,6 +23,7 @@ from pathlib import Path
 
 from robot_bridge.errors import BridgeError, MessageError
 from robot_bridge.messages import Ack, decode
+from robot_bridge.sqlite_store import Checkpointer
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS commands (
@@ -84,6 +85,7 @@ class CommandRecord:
         )
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.executescript(SCHEMA)
+        self._checkpointer = Checkpointer(self.path, self._db)
 
     def _conn(self) -> sqlite3.Connection:
         if self._db is None:
@@ -104,6 +106,7 @@ class CommandRecord:
                 " ON CONFLICT (id) DO NOTHING",
                 (cid, time.time()),
             )
+            self._checkpointer.committed()
             if cur.rowcount != 1:
                 return False
             self._mine.add(cid)
@@ -161,6 +164,7 @@ class CommandRecord:
                 " done_ts = excluded.done_ts",
                 (cid, ack.to_json(), now, now),
             )
+            self._checkpointer.committed()
             self._mine.discard(cid)
         self._remember(cid, ack)
 
@@ -178,6 +182,7 @@ class CommandRecord:
 
     def close(self) -> None:
         """Close the file (idempotent). The acks recorded so far are on disk."""
+        self._checkpointer.close()
         with self._lock:
             if self._db is not None:
                 self._db.close()

@@ -1,10 +1,12 @@
 """Opening the project's SQLite files one way: WAL (readers never block the writer, a crashed
 process leaves every committed row), autocommit, shared across threads behind the caller's
-lock, the parent folder created."""
+lock, the parent folder created; and checkpointing them off the writers' path
+(:class:`Checkpointer`)."""
 
 from __future__ import annotations
 
 import sqlite3
+import threading
 from pathlib import Path
 
 
@@ -21,6 +23,76 @@ def open_sqlite(
     db.execute("PRAGMA journal_mode=WAL")
     db.execute(f"PRAGMA synchronous={synchronous}")
     return db
+
+
+class Checkpointer:
+    """Checkpoints the WAL of one SQLite file in a thread of its own, never in a commit.
+
+    SQLite's automatic checkpoint runs inside the commit that takes the WAL past 1000 pages:
+    6-9 ms on our disk, in the middle of whatever that commit was for (a command row before its
+    query goes out, a controller's claim before it acts); on the bridge benchmark those few
+    commits were its p99. Here the writer's connection ``db`` has it off and calls
+    :meth:`committed` after each commit; this thread runs a passive checkpoint on its own
+    connection (it never blocks the writer, and SQLite releases the GIL meanwhile) once no
+    commit came for ``idle_s`` (a cell is idle between commands most of the time), or after
+    ``max_commits`` commits under sustained load. The second keeps the WAL small and reused in
+    place, which keeps each commit's fsync cheap (a WAL that keeps growing needs a journal
+    commit of the file system on every fsync); 300 measured better than 100 (checkpoints
+    competing with commits for the disk) and than 5000 (a growing WAL). Durability is
+    unchanged: a committed row is in the WAL, synced as its writer chose, before and after.
+    """
+
+    def __init__(
+        self, path: str | Path, db: sqlite3.Connection, idle_s: float = 0.1, max_commits: int = 300
+    ) -> None:
+        db.execute("PRAGMA wal_autocheckpoint=0")
+        self.idle_s = idle_s
+        self.max_commits = max_commits
+        self._conn = sqlite3.connect(str(path), check_same_thread=False, isolation_level=None)
+        self._commits = 0  # since the last checkpoint
+        self._count_lock = threading.Lock()
+        self._dirty = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(
+            target=self._run, name=f"checkpoint {Path(path).name}", daemon=True
+        )
+        self._thread.start()
+
+    def committed(self) -> None:
+        """One more commit. Wakes the thread only on the first after a checkpoint: nothing on
+        the path of every commit."""
+        with self._count_lock:
+            self._commits += 1
+            first = self._commits == 1
+        if first:
+            self._dirty.set()
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                self._dirty.wait()
+                while not self._stop.is_set():
+                    seen = self._commits
+                    self._stop.wait(self.idle_s)
+                    if self._commits == seen or self._commits >= self.max_commits:
+                        break
+                if self._stop.is_set():
+                    return
+                with self._count_lock:
+                    self._commits = 0
+                    self._dirty.clear()
+                try:
+                    self._conn.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchall()
+                except sqlite3.Error:  # busy (another process checkpoints): the next one will
+                    pass
+        finally:
+            self._conn.close()
+
+    def close(self) -> None:
+        """Stop the thread (idempotent); the last connection to close checkpoints the rest."""
+        self._stop.set()
+        self._dirty.set()
+        self._thread.join(timeout=5.0)
 
 
 def undeclare_all(handles: list[object]) -> None:

@@ -1,0 +1,65 @@
+"""The WAL checkpointer: rows reach the database file off the writers' path."""
+
+from __future__ import annotations
+
+import shutil
+import sqlite3
+import time
+from pathlib import Path
+
+from robot_bridge.sqlite_store import Checkpointer, open_sqlite
+
+
+def _rows_in_main_file(path: Path, tmp: Path) -> int:
+    """Rows in the database file alone (its WAL left behind): what checkpoints moved there."""
+    copy = tmp / "copy.db"
+    shutil.copyfile(path, copy)
+    with sqlite3.connect(copy) as db:
+        return int(db.execute("SELECT count(*) FROM t").fetchone()[0])
+
+
+def _writer(path: Path) -> sqlite3.Connection:
+    db = open_sqlite(path, "FULL")
+    db.execute("CREATE TABLE t (v INTEGER)")
+    db.execute("PRAGMA wal_checkpoint(TRUNCATE)")  # the table is in the file from the start
+    return db
+
+
+def test_an_idle_file_is_checkpointed(tmp_path: Path) -> None:
+    path = tmp_path / "a.db"
+    db = _writer(path)
+    ck = Checkpointer(path, db, idle_s=0.02, max_commits=10**6)
+    for i in range(5):
+        db.execute("INSERT INTO t VALUES (?)", (i,))
+        ck.committed()
+    deadline = time.monotonic() + 5.0
+    while _rows_in_main_file(path, tmp_path) < 5 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert _rows_in_main_file(path, tmp_path) == 5
+    ck.close()
+    db.close()
+
+
+def test_sustained_load_is_checkpointed_every_max_commits(tmp_path: Path) -> None:
+    path = tmp_path / "b.db"
+    db = _writer(path)
+    ck = Checkpointer(path, db, idle_s=0.2, max_commits=20)
+    for i in range(200):  # never idle for 0.2 s
+        db.execute("INSERT INTO t VALUES (?)", (i,))
+        ck.committed()
+        time.sleep(0.005)
+    assert _rows_in_main_file(path, tmp_path) >= 20
+    ck.close()
+    db.close()
+
+
+def test_no_checkpoint_runs_inside_a_commit(tmp_path: Path) -> None:
+    path = tmp_path / "c.db"
+    db = _writer(path)
+    ck = Checkpointer(path, db, idle_s=60.0, max_commits=10**6)
+    for i in range(2000):  # past SQLite's automatic checkpoint at 1000 pages
+        db.execute("INSERT INTO t VALUES (?)", (i,))
+        ck.committed()
+    assert _rows_in_main_file(path, tmp_path) == 0
+    ck.close()
+    db.close()
