@@ -40,42 +40,31 @@ def evaluate(
     Returns n_obj (C,) int64 and scores (C, 3) float64. A cup whose centre projects off every
     cluster holds no object; a candidate holding none scores 0.
     """
-    c, n = active.shape
+    c = active.shape[0]
     if cup_labels is None:
         lab = _lookup(clusters.labels, centers, K, 0.0).astype(np.int64) * active
     else:
         lab = np.asarray(cup_labels, dtype=np.int64) * active
-    same = (lab[:, :, None] == lab[:, None, :]) & (lab[:, :, None] > 0)
-    earlier = np.tril(np.ones((n, n), dtype=bool), k=-1)  # earlier[i, j]: j < i
-    rep = (lab > 0) & ~np.any(same & earlier[None], axis=2)
-    n_obj = rep.sum(axis=1)
-    members = same.sum(axis=2)
-    d = np.ones((c, n))
-    jo_sum = np.zeros(c)
-    jo_cnt = np.zeros(c)
-    for i in range(n):
-        rows = np.flatnonzero(rep[:, i])
-        if rows.size == 0:
-            continue
-        w = same[rows, i, :].astype(np.float64)
-        m = _weighted_mean(w, centers[rows])
-        at = _lookup(clusters.labels, m, K, 0.0).astype(np.int64)
-        dm = _lookup(clusters.distance, m, K, 1.0)
-        d[rows, i] = np.where(at == lab[rows, i], dm, 1.0)
-        multi = rows[members[rows, i] >= 2]
-        if multi.size:
-            p = _principal_axis(same[multi, i, :], centers[multi])
-            o = clusters.axis[lab[multi, i]]
-            jo_sum[multi] += np.abs(np.einsum("ca,ca->c", o, p))
-            jo_cnt[multi] += 1
-    held = n_obj > 0
-    cnt = np.maximum(n_obj, 1)
-    dsum = np.where(rep, d, 0.0).sum(axis=1)
-    mean = dsum / cnt
-    var = np.where(rep, (d - mean[:, None]) ** 2, 0.0).sum(axis=1) / cnt
+    from planner.compiled import object_scores
+
+    n_obj, jd_jv, jo_sum, jo_cnt, need_row, need_cup = object_scores(
+        np.ascontiguousarray(centers, dtype=np.float64),
+        np.ascontiguousarray(lab),
+        clusters.labels,
+        clusters.distance,
+        np.ascontiguousarray(clusters.axis, dtype=np.float64),
+        np.asarray(K, dtype=np.float64),
+    )
+    # Objects under three or more cups: their principal direction by numpy's eigh, cup by cup.
+    for i in np.unique(need_cup):
+        rows = need_row[need_cup == i]
+        member = lab[rows] == lab[rows, i][:, None]
+        p = _principal_axis(member, centers[rows])
+        o = clusters.axis[lab[rows, i]]
+        jo_sum[rows] += np.abs(np.einsum("ca,ca->c", o, p))
+        jo_cnt[rows] += 1
     scores = np.zeros((c, 3))
-    scores[:, 0] = np.where(held, 1.0 - mean, 0.0)
-    scores[:, 1] = np.where(held, 1.0 - var, 0.0)
+    scores[:, :2] = jd_jv
     scores[:, 2] = np.where(jo_cnt > 0, jo_sum / np.maximum(jo_cnt, 1), 0.0)
     return n_obj.astype(np.int64), scores
 

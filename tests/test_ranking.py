@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from planner.clustering import Clusters
 from planner.ranking import evaluate, sort_order, suppress
@@ -100,3 +101,44 @@ def test_compiled_suppression_keeps_what_the_kd_tree_loop_keeps(real_scene, monk
                 slow = ranking.suppress(order, pos, rot, d, a)
             assert 0 < len(slow) < len(order)
             assert np.array_equal(fast, slow)
+
+
+def test_evaluate_matches_a_per_candidate_reference() -> None:
+    """The compiled scoring against the definitions, candidate by candidate: n_obj counts the
+    distinct clusters under active cups; J_d, J_v are 1 - mean and 1 - variance of the distance
+    map at each object's mean cup centre (1 off that object); J_o averages |axis . p| over
+    objects under two or more cups, p their principal direction."""
+    from planner.points import project
+
+    rng = np.random.default_rng(5)
+    cl = two_objects()
+    n_c, n = 300, 5
+    centers = np.stack(
+        [rng.uniform(-0.25, 0.25, (n_c, n)), rng.uniform(-0.2, 0.2, (n_c, n)), np.ones((n_c, n))],
+        axis=-1,
+    )
+    active = rng.random((n_c, n)) < 0.7
+    n_obj, scores = evaluate(centers, active, cl, K)
+
+    def at(img: np.ndarray, p: np.ndarray, fill: float) -> float:
+        u, v = np.rint(project(p[None], K)[0]).astype(int)
+        return float(img[v, u]) if 0 <= u < 100 and 0 <= v < 100 else fill
+
+    for c in range(n_c):
+        lab = [int(at(cl.labels, centers[c, i], 0)) if active[c, i] else 0 for i in range(n)]
+        objs = sorted({x for x in lab if x > 0})
+        assert n_obj[c] == len(objs)
+        if not objs:
+            assert np.all(scores[c] == 0)
+            continue
+        d, jo = [], []
+        for o in objs:
+            pts = centers[c, [i for i in range(n) if lab[i] == o]]
+            m = pts.mean(axis=0)
+            d.append(at(cl.distance, m, 1.0) if at(cl.labels, m, 0) == o else 1.0)
+            if len(pts) >= 2:
+                p = np.linalg.eigh((pts - m).T @ (pts - m))[1][:, 2]
+                jo.append(abs(float(cl.axis[o] @ p)))
+        assert scores[c, 0] == pytest.approx(1 - np.mean(d), abs=1e-12)
+        assert scores[c, 1] == pytest.approx(1 - np.var(d), abs=1e-12)
+        assert scores[c, 2] == pytest.approx(np.mean(jo) if jo else 0.0, abs=1e-9)
