@@ -45,19 +45,10 @@ def main() -> int:
     args = ap.parse_args()
     if args.mode == "live":
         return live(args)
-    from console.app import ConsoleApp
     from console.headless import CHROMIUM, FLAGS
-    from robot_bridge.cell_config import CellConfig
 
-    cell = CellConfig.load().with_zenoh(router_endpoint=f"tcp/127.0.0.1:{free_loopback_port()}")
     with tempfile.TemporaryDirectory() as tmp:
-        app = ConsoleApp(
-            args.scene,
-            cell,
-            port=free_loopback_port(),
-            audit_path=Path(tmp) / "a.db",
-            config=PlannerConfig(nms=True),
-        )
+        app = console_app(args.scene, loopback_cell(), Path(tmp))
         pw = browser = None
         try:
             if args.browser:
@@ -110,20 +101,37 @@ def main() -> int:
     return 0
 
 
-def live(args: Any) -> int:
-    """Frame capture to screen, on the live cell, in-process or through the planner service."""
-    from console.app import ConsoleApp
+def loopback_cell() -> Any:
+    """The default cell on a free loopback port."""
     from robot_bridge.cell_config import CellConfig
 
-    cell = CellConfig.load().with_zenoh(router_endpoint=f"tcp/127.0.0.1:{free_loopback_port()}")
+    return CellConfig.load().with_zenoh(router_endpoint=f"tcp/127.0.0.1:{free_loopback_port()}")
+
+
+def console_app(scene: str, cell: Any, tmp: Path, **options: Any) -> Any:
+    """A console on ``scene`` with the embedded ``cell``, NMS on (as ``make run``), its audit
+    log in ``tmp``."""
+    from console.app import ConsoleApp
+
+    return ConsoleApp(
+        scene,
+        cell,
+        port=free_loopback_port(),
+        audit_path=tmp / "a.db",
+        config=PlannerConfig(nms=True),
+        **options,
+    )
+
+
+def live(args: Any) -> int:
+    """Frame capture to screen, on the live cell, in-process or through the planner service."""
     with tempfile.TemporaryDirectory() as tmp:
         os.environ["MULTICUP_STATE_DIR"] = tmp
-        app = ConsoleApp(
+        cell = loopback_cell()
+        app = console_app(
             args.live_scene,
             cell,
-            port=free_loopback_port(),
-            audit_path=Path(tmp) / "a.db",
-            config=PlannerConfig(nms=True),
+            Path(tmp),
             live=True,
             camera_hz=args.camera_hz,
             planner=args.planner,
@@ -144,7 +152,7 @@ def live(args: Any) -> int:
                 age = (time.time() - view.frame_ts) * 1000
                 samples.append((age, view.plan_ms, view.draw_ms, view.result.total_ms))
 
-        app.plan_timed = timed  # type: ignore[method-assign]
+        app.plan_timed = timed
         try:
             deadline = time.monotonic() + 120
             while len(samples) < args.n + 2 and time.monotonic() < deadline:
