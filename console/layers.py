@@ -7,6 +7,8 @@ colours are in :mod:`console.geometry` (re-exported here).
 
 from __future__ import annotations
 
+import functools
+import threading
 from collections.abc import Callable
 from typing import Any
 
@@ -46,8 +48,22 @@ OFF = (150, 150, 150)
 FAILED = (230, 40, 40)
 
 
+def _locked(method: Callable[..., Any]) -> Callable[..., Any]:
+    """Run a drawing method under the layers' lock: the planner thread draws a new plan while
+    a browser's callback draws a selection, and viser removes a node that another adds under
+    the same name, so two drawings at once leave one holding a removed handle."""
+
+    @functools.wraps(method)
+    def run(self: Layers, *args: Any, **kwargs: Any) -> Any:
+        with self._lock:
+            return method(self, *args, **kwargs)
+
+    return run
+
+
 class Layers:
-    """Draws and toggles the layers; ``api`` is a viser SceneApi."""
+    """Draws and toggles the layers; ``api`` is a viser SceneApi. Thread-safe: every public
+    drawing method holds one lock."""
 
     def __init__(self, api: Any, cell: CellConfig, on_pick: Callable[[int], None] | None = None):
         self.api = api
@@ -60,6 +76,7 @@ class Layers:
         self.arm_links: list[tuple[int, Any]] = []
         self.max_candidates = 20
         self._arm_model: Any = None
+        self._lock = threading.RLock()
 
     # -- helpers --------------------------------------------------------------------------
     def to_base(self, p: np.ndarray) -> np.ndarray:
@@ -86,6 +103,7 @@ class Layers:
             self.api.add_point_cloud(name, points.astype(np.float32), colors, point_size=size),
         )
 
+    @_locked
     def set_visible(self, layer: str, on: bool) -> None:
         self.visible[layer] = on
         for h in self.handles[layer]:
@@ -95,6 +113,7 @@ class Layers:
                 h.visible = on
 
     # -- static: tote and camera ----------------------------------------------------------
+    @_locked
     def draw_cell(self) -> None:
         self._clear("bin")
         for k, w in enumerate(self.cell.walls):
@@ -123,6 +142,7 @@ class Layers:
         self._add("bin", self.api.add_frame("/bin/base", axes_length=0.15, axes_radius=0.004))
 
     # -- the plan -------------------------------------------------------------------------
+    @_locked
     def draw_scene(self, scene: Scene, stride: int = 3) -> None:
         self._clear("points")
         d = scene.depth[::stride, ::stride]
@@ -141,6 +161,7 @@ class Layers:
             cols[low] = (185, 185, 185)
         self._add_points("points", "/points", pts, cols, 0.003 * stride / 2)
 
+    @_locked
     def draw_plan(
         self, result: PlanResult, gripper: Gripper, hits_orientation: int | None = None
     ) -> None:
@@ -193,6 +214,7 @@ class Layers:
                     self._add_points("dropped", "/dropped", dropped, FAILED, grid.voxel_size * 0.5)
         self.draw_candidates(result, gripper)
 
+    @_locked
     def draw_candidates(self, result: PlanResult, gripper: Gripper) -> None:
         self._clear("candidates")
         rk = result.ranked
@@ -243,6 +265,7 @@ class Layers:
 
         self._add("candidates", handle)
 
+    @_locked
     def draw_selected(self, result: PlanResult, gripper: Gripper, index: int) -> None:
         self._clear("selected")
         rk = result.ranked
@@ -321,6 +344,7 @@ class Layers:
         return np.asarray(seal)
 
     # -- the arm --------------------------------------------------------------------------
+    @_locked
     def draw_arm(self, q: np.ndarray) -> None:
         """The UR5 collision meshes at joints ``q`` (Pinocchio forward kinematics)."""
         import pinocchio as pin
