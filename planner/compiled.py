@@ -431,3 +431,37 @@ def object_scores(
             jd_jv[c, 0] = 1.0 - mean
             jd_jv[c, 1] = 1.0 - var / count
     return n_obj, jd_jv, jo_sum, jo_cnt, need_row[:n_need], need_cup[:n_need]
+
+
+@njit(cache=True)
+def observe_points(
+    q: np.ndarray, depth: np.ndarray, labels: np.ndarray, K: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """planner/contact_surface.py ``observe`` for (M, 3) points: the back-projected point of
+    the pixel each projects to (NaN off the image or without a reading) and that pixel's
+    label (0 there), with the same arithmetic, in one pass instead of twenty array temporaries."""
+    h, w = depth.shape
+    m = q.shape[0]
+    out = np.empty((m, 3))
+    lab = np.zeros(m, np.int64)
+    for i in range(m):
+        x, y, z = q[i, 0], q[i, 1], q[i, 2]
+        if not z > 1e-6:
+            out[i, :] = np.nan
+            continue
+        iz = 1.0 / z
+        col = np.floor((K[0, 0] * x + K[0, 1] * y) * iz + (K[0, 2] + 0.5))
+        row = np.floor(K[1, 1] * y * iz + (K[1, 2] + 0.5))
+        if not (col >= 0 and col < w and row >= 0 and row < h):
+            out[i, :] = np.nan
+            continue
+        d = np.float64(depth[int(row), int(col)])
+        if not d > 0:
+            out[i, :] = np.nan
+            continue
+        rr = row - K[1, 2]
+        out[i, 1] = rr * d / K[1, 1]
+        out[i, 0] = (col - K[0, 2] - K[0, 1] * rr / K[1, 1]) * d / K[0, 0]
+        out[i, 2] = d
+        lab[i] = labels[int(row), int(col)]
+    return out, lab

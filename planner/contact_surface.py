@@ -138,26 +138,11 @@ def observe(q: np.ndarray, view: ContactView) -> tuple[np.ndarray, np.ndarray]:
     projects to, (..., 3) metres (NaN off the image or without a reading), and that pixel's
     cluster label (...,) int64 (0 there).
     """
-    K = view.K
-    h, w = view.depth.shape
-    x, y, z = q[..., 0], q[..., 1], q[..., 2]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        iz = np.where(z > 1e-6, 1.0 / z, np.nan)
-        col = np.floor((K[0, 0] * x + K[0, 1] * y) * iz + (K[0, 2] + 0.5))
-        row = np.floor(K[1, 1] * y * iz + (K[1, 2] + 0.5))
-        inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    flat = np.where(inside, row * w + col, 0).astype(np.intp)
-    d = view.depth.reshape(-1)[flat].astype(np.float64)
-    seen = inside & (d > 0)
-    d[~seen] = np.nan
-    rr = np.where(inside, row, 0.0) - K[1, 2]
-    cc = np.where(inside, col, 0.0)
-    out = np.empty((*q.shape[:-1], 3))
-    out[..., 1] = rr * d / K[1, 1]
-    out[..., 0] = (cc - K[0, 2] - K[0, 1] * rr / K[1, 1]) * d / K[0, 0]
-    out[..., 2] = d
-    lab = np.where(seen, view.labels.reshape(-1)[flat], 0).astype(np.int64)
-    return out, lab
+    from planner.compiled import observe_points
+
+    flat = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 3)
+    out, lab = observe_points(flat, view.depth, view.labels, np.asarray(view.K, np.float64))
+    return out.reshape(q.shape), lab.reshape(q.shape[:-1])
 
 
 @lru_cache(maxsize=8)

@@ -19,6 +19,7 @@ from planner.contact import (
     fallback_goals,
     fit_discs,
     interleaved_order,
+    observe,
     params_from,
 )
 from planner.points import affordable_points, point_map
@@ -328,3 +329,32 @@ def test_curvature_counts_in_the_seal_estimate(two_cup: Gripper) -> None:
     assert results[0.012].count == 0 and results[0.012].removed == {"lip deforms too far": 1}
     assert results[0.03].count == 1 and results[0.03].seal[0, 0] == pytest.approx(0.73, abs=0.05)
     assert results[0.1].count == 1 and results[0.1].seal[0, 0] > 0.9
+
+
+def test_observe_is_the_back_projection_of_the_pixel_each_point_projects_to() -> None:
+    """The compiled look-up against the pinhole model, point by point: off the image, behind
+    the camera and on pixels without a reading it gives NaN and label 0."""
+    from planner.points import backproject
+
+    rng = np.random.default_rng(2)
+    depth = rng.uniform(0.5, 1.0, (48, 64)).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.2] = 0.0
+    labels = rng.integers(0, 4, depth.shape).astype(np.int32)
+    k = intrinsics(64, 48)
+    q = np.stack(
+        [rng.uniform(-0.5, 0.5, 500), rng.uniform(-0.4, 0.4, 500), rng.uniform(-0.2, 1.0, 500)],
+        axis=-1,
+    ).reshape(50, 10, 3)
+    p, lab = observe(q, ContactView(depth, k, labels))
+    assert p.shape == q.shape and lab.shape == q.shape[:2]
+    for qi, pi, li in zip(q.reshape(-1, 3), p.reshape(-1, 3), lab.reshape(-1), strict=True):
+        col = row = -1
+        if qi[2] > 1e-6:
+            col = int(np.floor((k[0, 0] * qi[0] + k[0, 1] * qi[1]) / qi[2] + k[0, 2] + 0.5))
+            row = int(np.floor(k[1, 1] * qi[1] / qi[2] + k[1, 2] + 0.5))
+        if 0 <= col < 64 and 0 <= row < 48 and depth[row, col] > 0:
+            want = backproject(np.float64(row), np.float64(col), np.float64(depth[row, col]), k)
+            np.testing.assert_allclose(pi, want, atol=1e-12)
+            assert li == labels[row, col]
+        else:
+            assert np.all(np.isnan(pi)) and li == 0
