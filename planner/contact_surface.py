@@ -138,7 +138,7 @@ def observe(q: np.ndarray, view: ContactView) -> tuple[np.ndarray, np.ndarray]:
     projects to, (..., 3) metres (NaN off the image or without a reading), and that pixel's
     cluster label (...,) int64 (0 there).
     """
-    from planner.compiled import observe_points
+    from planner.compiled_scores import observe_points
 
     flat = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 3)
     out, lab = observe_points(flat, view.depth, view.labels, np.asarray(view.K, np.float64))

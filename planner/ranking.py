@@ -45,7 +45,7 @@ def evaluate(
         lab = _lookup(clusters.labels, centers, K, 0.0).astype(np.int64) * active
     else:
         lab = np.asarray(cup_labels, dtype=np.int64) * active
-    from planner.compiled import object_scores
+    from planner.compiled_scores import object_scores
 
     n_obj, jd_jv, jo_sum, jo_cnt, need_row, need_cup = object_scores(
         np.ascontiguousarray(centers, dtype=np.float64),

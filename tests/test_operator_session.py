@@ -1,5 +1,6 @@
 """The operator session without viser: who may steer, the approval binding, the operator
-dead-man, auto mode without a holder, one gripper, a held part and a recovery.
+dead-man, auto mode without a holder, one gripper, a held part and a recovery. (One module
+over 400 lines: these cases share one stand-in bridge and its fixtures.)
 
 The bridge here is a stand-in that keeps the documented API (approve, execute, held,
 hold_action, recovery, set_gripper) and records every call; the planner and the reachability

@@ -1,0 +1,146 @@
+"""Compiled inner loops (numba) of the ranking scores and of the contact stage's depth-image
+look-ups, per candidate or per sample point instead of a dozen (C, n) array temporaries; the
+same arithmetic as the numpy versions they replaced (see :mod:`planner.compiled`)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, inline="always")
+def _pixel(p: np.ndarray, K: np.ndarray, h: int, w: int) -> tuple[int, int]:
+    """Row and column a point projects to (planner/points.py ``project``, rounded half to
+    even as np.rint); (-1, -1) off the image or behind the camera."""
+    if not p[2] > 1e-9:
+        return -1, -1
+    u = np.rint((K[0, 0] * p[0] + K[0, 1] * p[1]) / p[2] + K[0, 2])
+    v = np.rint(K[1, 1] * p[1] / p[2] + K[1, 2])
+    if u >= 0 and u < w and v >= 0 and v < h:
+        return int(v), int(u)
+    return -1, -1
+
+
+@njit(cache=True)
+def object_scores(
+    centers: np.ndarray,
+    lab: np.ndarray,
+    labels: np.ndarray,
+    distance: np.ndarray,
+    axis: np.ndarray,
+    K: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The per-object part of planner/ranking.py ``evaluate`` for C candidates.
+
+    ``centers``: (C, n, 3) cup centres; ``lab``: (C, n) the object (cluster label) each active
+    cup holds, 0 for none or off; ``labels``, ``distance``: the clustering's (H, W) maps;
+    ``axis``: (L + 1, 3) each cluster's major axis; ``K``: intrinsics. Per object held (its
+    first cup stands for it): d is the distance map at the mean of its cups' centres when that
+    pixel is on the object (else 1); with two cups, the alignment |axis . p| of their direction
+    p with the object's axis. Objects under three or more cups are listed instead (their
+    principal direction comes from numpy's eigh, as before: a square of cups has no preferred
+    direction, and another LAPACK would pick another one).
+
+    Returns n_obj (C,), J_d and J_v (C, 2), the alignment sum and count so far (C,), and the
+    (row, first cup) of each object under three or more cups.
+    """
+    n_c, n = lab.shape
+    h, w = labels.shape
+    n_obj = np.zeros(n_c, np.int64)
+    jd_jv = np.zeros((n_c, 2))
+    jo_sum = np.zeros(n_c)
+    jo_cnt = np.zeros(n_c, np.int64)
+    need_row = np.empty(n_c * n, np.int64)
+    need_cup = np.empty(n_c * n, np.int64)
+    n_need = 0
+    d = np.empty(n)
+    m = np.empty(3)
+    for c in range(n_c):
+        count = 0
+        for i in range(n):
+            li = lab[c, i]
+            if li <= 0:
+                continue
+            first = True
+            for j in range(i):
+                if lab[c, j] == li:
+                    first = False
+                    break
+            if not first:
+                continue
+            members = 0
+            m[:] = 0.0
+            for j in range(n):
+                if lab[c, j] == li:
+                    members += 1
+                    for a in range(3):
+                        m[a] += centers[c, j, a]
+            for a in range(3):
+                m[a] /= members
+            r, col = _pixel(m, K, h, w)
+            at = labels[r, col] if r >= 0 else 0
+            d[count] = distance[r, col] if (r >= 0 and at == li) else 1.0
+            count += 1
+            if members == 2:
+                # Two points: their difference is the covariance's only direction (eigh's
+                # answer for two coincident points is the last basis vector).
+                q0 = centers[c, i, 0] - m[0]
+                q1 = centers[c, i, 1] - m[1]
+                q2 = centers[c, i, 2] - m[2]
+                norm = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
+                if norm > 0:
+                    dot = (axis[li, 0] * q0 + axis[li, 1] * q1 + axis[li, 2] * q2) / norm
+                else:
+                    dot = axis[li, 2]
+                jo_sum[c] += abs(dot)
+                jo_cnt[c] += 1
+            elif members > 2:
+                need_row[n_need] = c
+                need_cup[n_need] = i
+                n_need += 1
+        n_obj[c] = count
+        if count:
+            mean = 0.0
+            for t in range(count):
+                mean += d[t]
+            mean /= count
+            var = 0.0
+            for t in range(count):
+                var += (d[t] - mean) ** 2
+            jd_jv[c, 0] = 1.0 - mean
+            jd_jv[c, 1] = 1.0 - var / count
+    return n_obj, jd_jv, jo_sum, jo_cnt, need_row[:n_need], need_cup[:n_need]
+
+
+@njit(cache=True)
+def observe_points(
+    q: np.ndarray, depth: np.ndarray, labels: np.ndarray, K: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """planner/contact_surface.py ``observe`` for (M, 3) points: the back-projected point of
+    the pixel each projects to (NaN off the image or without a reading) and that pixel's
+    label (0 there), with the same arithmetic, in one pass instead of twenty array temporaries."""
+    h, w = depth.shape
+    m = q.shape[0]
+    out = np.empty((m, 3))
+    lab = np.zeros(m, np.int64)
+    for i in range(m):
+        x, y, z = q[i, 0], q[i, 1], q[i, 2]
+        if not z > 1e-6:
+            out[i, :] = np.nan
+            continue
+        iz = 1.0 / z
+        col = np.floor((K[0, 0] * x + K[0, 1] * y) * iz + (K[0, 2] + 0.5))
+        row = np.floor(K[1, 1] * y * iz + (K[1, 2] + 0.5))
+        if not (col >= 0 and col < w and row >= 0 and row < h):
+            out[i, :] = np.nan
+            continue
+        d = np.float64(depth[int(row), int(col)])
+        if not d > 0:
+            out[i, :] = np.nan
+            continue
+        rr = row - K[1, 2]
+        out[i, 1] = rr * d / K[1, 1]
+        out[i, 0] = (col - K[0, 2] - K[0, 1] * rr / K[1, 1]) * d / K[0, 0]
+        out[i, 2] = d
+        lab[i] = labels[int(row), int(col)]
+    return out, lab
