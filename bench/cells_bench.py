@@ -102,19 +102,32 @@ def main() -> int:
             rt = (time.perf_counter() - t0) * 1000
             over.append(rt - float(r.get("plan_ms", 0.0)))
             reply_size = len(json.dumps(r))
+        # The live path: the request names the newest frame, which the workers already hold
+        # from the camera stream (what the console's --planner zenoh sends).
+        over_id = []
+        for _ in range(10):
+            t0 = time.perf_counter()
+            r = client.plan(gripper=args.gripper, frame_id="latest", timeout=10.0)
+            over_id.append((time.perf_counter() - t0) * 1000 - float(r.get("plan_ms", 0.0)))
         blob = b"x" * reply_size
         eq = session.declare_queryable(
             "bench/echo", lambda q: q.reply(q.key_expr, blob), complete=True
         )
+        echo_frame = []
         for _ in range(20):
             t0 = time.perf_counter()
             list(session.get("bench/echo", payload=raw[:2000], timeout=5.0))
             echo.append((time.perf_counter() - t0) * 1000)
+            t0 = time.perf_counter()
+            list(session.get("bench/echo", payload=raw[:2000], attachment=raw, timeout=5.0))
+            echo_frame.append((time.perf_counter() - t0) * 1000)
         eq.undeclare()
         print(
             f"in-process plan() median {statistics.median(local):.1f} ms; service overhead "
-            f"(round trip - planning, frame attached) median {statistics.median(over):.1f} ms; "
-            f"same-size echo {statistics.median(echo):.1f} ms"
+            f"(round trip - planning): frame named by id {statistics.median(over_id):.1f} ms "
+            f"(same-size echo {statistics.median(echo):.1f} ms), frame attached "
+            f"{statistics.median(over):.1f} ms (echo with the frame "
+            f"{statistics.median(echo_frame):.1f} ms)"
         )
 
         # The load: each cell's client plans its newest frame whenever it is free.
