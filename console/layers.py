@@ -77,6 +77,8 @@ class Layers:
         self.max_candidates = 20
         self._arm_model: Any = None
         self._lock = threading.RLock()
+        # The plan the hidden "dropped" layer belongs to, drawn when the layer is shown.
+        self._dropped_of: tuple[PlanResult, Gripper] | None = None
 
     # -- helpers --------------------------------------------------------------------------
     def to_base(self, p: np.ndarray) -> np.ndarray:
@@ -106,6 +108,8 @@ class Layers:
     @_locked
     def set_visible(self, layer: str, on: bool) -> None:
         self.visible[layer] = on
+        if layer == "dropped" and on and not self.handles[layer] and self._dropped_of:
+            self._draw_dropped(*self._dropped_of)
         for h in self.handles[layer]:
             h.visible = on
         if layer == "arm":
@@ -200,19 +204,28 @@ class Layers:
                     [[250, 220, 60], [250, 140, 40], [230, 60, 60], [160, 40, 160]], np.uint8
                 )[np.clip(counts - 2, 0, 3)]
                 self._add_points("kernel hits", "/kernel_hits", pos, cols, grid.voxel_size * 0.5)
-            checked = art.checked
-            if checked is not None:
-                bad = ~checked.passed
-                if bad.any():
-                    tcp = grid.centers(cands.cell[bad])
-                    dropped = self.to_base(tcp)
-                    # The failing cups themselves, where the normal check looked.
-                    rot = art.orientations.rotations[cands.orientation[bad]]
-                    failed = cup_centers(rot, tcp, gripper.cup_positions)[checked.cup_failed[bad]]
-                    if len(failed):
-                        dropped = np.concatenate([dropped, self.to_base(failed)])
-                    self._add_points("dropped", "/dropped", dropped, FAILED, grid.voxel_size * 0.5)
+        self._dropped_of = (result, gripper)
+        # Hidden by default and the largest layer (every hit the normal check dropped, and
+        # its failing cups): drawn when shown, not on every plan.
+        if self.visible["dropped"]:
+            self._draw_dropped(result, gripper)
         self.draw_candidates(result, gripper)
+
+    def _draw_dropped(self, result: PlanResult, gripper: Gripper) -> None:
+        art = result.artifacts
+        grid, cands, checked = art.grid, art.candidates, art.checked
+        if grid is None or cands is None or checked is None or art.orientations is None:
+            return
+        bad = ~checked.passed
+        if bad.any():
+            tcp = grid.centers(cands.cell[bad])
+            dropped = self.to_base(tcp)
+            # The failing cups themselves, where the normal check looked.
+            rot = art.orientations.rotations[cands.orientation[bad]]
+            failed = cup_centers(rot, tcp, gripper.cup_positions)[checked.cup_failed[bad]]
+            if len(failed):
+                dropped = np.concatenate([dropped, self.to_base(failed)])
+            self._add_points("dropped", "/dropped", dropped, FAILED, grid.voxel_size * 0.5)
 
     @_locked
     def draw_candidates(self, result: PlanResult, gripper: Gripper) -> None:

@@ -184,6 +184,29 @@ def test_app_plans_on_start_and_draws_the_layers(app) -> None:  # type: ignore[n
     assert app.audit.events(kind="plan")
 
 
+def test_the_hidden_dropped_layer_is_drawn_when_shown(app) -> None:  # type: ignore[no-untyped-def]
+    """The hits the normal check dropped (the largest layer, hidden while a multiple-cup grasp
+    exists) are drawn only when the layer is switched on."""
+    layers = app.layers
+    with holding(app):
+        before = len(app.plan_times)
+        fresh_scene(app, "builtin:bin")  # a multiple-cup grasp, and many dropped hits
+        try:
+            assert wait_plans(app, before)
+            checked = app.view.result.artifacts.checked
+            assert app.view.result.kind == "multi" and not checked.passed.all()
+            assert not layers.visible["dropped"] and not layers.handles["dropped"]
+            layers.set_visible("dropped", True)
+            assert layers.handles["dropped"] and layers.handles["dropped"][0].visible
+            layers.set_visible("dropped", False)
+            assert all(not h.visible for h in layers.handles["dropped"])
+        finally:
+            layers.set_visible("dropped", False)
+            before = len(app.plan_times)
+            fresh_scene(app, "builtin:two_boxes")
+            wait_plans(app, before)  # drawn, before the next test moves a slider
+
+
 def test_parameter_change_replans(app) -> None:  # type: ignore[no-untyped-def]
     with holding(app):
         before = len(app.plan_times)
