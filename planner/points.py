@@ -70,43 +70,17 @@ def normals_at(
         num = ndimage.gaussian_filter(np.where(valid, crop, 0.0), sigma_px, truncate=2.5)
         den = ndimage.gaussian_filter(valid.astype(np.float64), sigma_px, truncate=2.5)
         crop = np.where(valid, num / np.maximum(den, 1e-12), 0.0)
-    rr, cc = rows - r0, cols - c0
-    ch, cw = crop.shape
-    left, right = np.maximum(cc - 1, 0), np.minimum(cc + 1, cw - 1)
-    up, down = np.maximum(rr - 1, 0), np.minimum(rr + 1, ch - 1)
-    ok = (
-        valid[rr, cc]
-        & valid[rr, left]
-        & valid[rr, right]
-        & valid[up, cc]
-        & valid[down, cc]
-        & (cc > 0)
-        & (cc < cw - 1)
-        & (rr > 0)
-        & (rr < ch - 1)
+    from planner.compiled_scores import pixel_normals
+
+    return pixel_normals(
+        np.ascontiguousarray(crop),
+        np.ascontiguousarray(valid),
+        np.asarray(rows, np.int64),
+        np.asarray(cols, np.int64),
+        r0,
+        c0,
+        np.asarray(K, np.float64),
     )
-    rows_f, cols_f = rows.astype(np.float64), cols.astype(np.float64)
-    du = backproject(rows_f, cols_f + 1, crop[rr, right], K) - backproject(
-        rows_f, cols_f - 1, crop[rr, left], K
-    )
-    dv = backproject(rows_f + 1, cols_f, crop[down, cc], K) - backproject(
-        rows_f - 1, cols_f, crop[up, cc], K
-    )
-    n = np.stack(
-        [
-            du[:, 1] * dv[:, 2] - du[:, 2] * dv[:, 1],
-            du[:, 2] * dv[:, 0] - du[:, 0] * dv[:, 2],
-            du[:, 0] * dv[:, 1] - du[:, 1] * dv[:, 0],
-        ],
-        axis=1,
-    )
-    norm = np.sqrt(np.einsum("ij,ij->i", n, n))
-    ok &= norm > 0
-    n = np.where(ok[:, None], n / np.where(ok, norm, 1.0)[:, None], 0.0)
-    # Orient towards the camera: the normal and the viewing ray point in opposite directions.
-    p = backproject(rows_f, cols_f, crop[rr, cc], K)
-    n *= np.where(np.einsum("ij,ij->i", n, p) > 0, -1.0, 1.0)[:, None]
-    return n
 
 
 def open3d_normals(points: np.ndarray, knn: int = 30) -> np.ndarray:

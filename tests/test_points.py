@@ -66,3 +66,29 @@ def test_affordance_threshold_selects_points() -> None:
     assert np.all(pts.pixels[:, 1] < 80)
     pts0 = affordable_points(Scene.from_arrays(d, K, a), PlannerConfig(affordance_threshold=0.0))
     assert pts0.count == 120 * 100
+
+
+def test_normals_are_the_cross_product_of_central_differences() -> None:
+    """The compiled per-pixel normals against the definition, on a noisy, holey depth image:
+    n = (P(r, c+1) - P(r, c-1)) x (P(r+1, c) - P(r-1, c)), unit, towards the camera; zero where
+    a pixel or one of its four neighbours has no reading or at the border."""
+    from planner.points import backproject, normals_at
+
+    rng = np.random.default_rng(4)
+    depth = (0.7 + 0.05 * rng.random((40, 50))).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.1] = 0.0
+    K = np.array([[600.0, 0.0, 25.0], [0.0, 600.0, 20.0], [0.0, 0.0, 1.0]])
+    rows, cols = np.nonzero(depth > 0)
+    got = normals_at(depth, K, rows, cols, 0.0)
+    d = depth.astype(np.float64)
+    for (r, c), n in zip(zip(rows, cols, strict=True), got, strict=True):
+        inner = 0 < r < 39 and 0 < c < 49
+        near = inner and min(d[r, c - 1], d[r, c + 1], d[r - 1, c], d[r + 1, c]) > 0
+        if not near:
+            assert np.all(n == 0)
+            continue
+        p = lambda rr, cc: backproject(float(rr), float(cc), d[rr, cc], K)  # noqa: E731
+        want = np.cross(p(r, c + 1) - p(r, c - 1), p(r + 1, c) - p(r - 1, c))
+        want /= np.linalg.norm(want)
+        want *= -1.0 if want @ p(r, c) > 0 else 1.0
+        np.testing.assert_allclose(n, want, atol=1e-12)
