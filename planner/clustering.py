@@ -6,8 +6,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from planner.config import PlannerConfig
 from planner.points import AffordablePoints
@@ -45,20 +43,11 @@ def _image_components(pts: AffordablePoints, depth: np.ndarray, gap: float) -> n
     depth = depth[r0:r1, c0:c1]
     node = np.full((h, w), -1, dtype=np.int64)
     node[pts.pixels[:, 0] - r0, pts.pixels[:, 1] - c0] = np.arange(pts.count)
-    rows, cols = [], []
-    for dr, dc in ((0, 1), (1, 0)):
-        a = node[: h - dr, : w - dc]
-        b = node[dr:, dc:]
-        da = depth[: h - dr, : w - dc]
-        db = depth[dr:, dc:]
-        ok = (a >= 0) & (b >= 0) & (np.abs(da - db) <= gap)
-        rows.append(a[ok])
-        cols.append(b[ok])
-    r = np.concatenate(rows)
-    c = np.concatenate(cols)
-    graph = coo_matrix((np.ones(r.size, dtype=np.int8), (r, c)), shape=(pts.count, pts.count))
-    _, comp = connected_components(graph, directed=False)
-    return comp
+    from planner.compiled_scores import pixel_components
+
+    # The gap in the depth's own type, as numpy compares a float32 difference with it.
+    d = np.ascontiguousarray(depth)
+    return pixel_components(node, d, d.dtype.type(gap), pts.count)
 
 
 def _dbscan(pts: AffordablePoints, eps: float, min_points: int) -> np.ndarray:

@@ -4,6 +4,8 @@ same arithmetic as the numpy versions they replaced (see :mod:`planner.compiled`
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numba import njit
 
@@ -205,3 +207,46 @@ def pixel_normals(
             n0, n1, n2 = -n0, -n1, -n2
         out[k, 0], out[k, 1], out[k, 2] = n0, n1, n2
     return out
+
+
+@njit(cache=True)
+def _root(parent: np.ndarray, i: int) -> int:
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]  # path halving
+        i = parent[i]
+    return i
+
+
+@njit(cache=True)
+def pixel_components(node: np.ndarray, depth: np.ndarray, gap: Any, n: int) -> np.ndarray:
+    """Connected components of the ``n`` nodes of a (h, w) pixel grid (``node``: the node of
+    each pixel, -1 for none) over 4-neighbours whose depths differ by at most ``gap`` metres:
+    (n,) component ids numbered in the order of each component's lowest node, as scipy's
+    ``connected_components`` numbers them (union-find instead of a sparse graph)."""
+    h, w = node.shape
+    parent = np.arange(n)
+    for r in range(h):
+        for c in range(w):
+            a = node[r, c]
+            if a < 0:
+                continue
+            for dr, dc in ((0, 1), (1, 0)):
+                rr, cc = r + dr, c + dc
+                if rr >= h or cc >= w:
+                    continue
+                b = node[rr, cc]
+                if b < 0 or not abs(depth[r, c] - depth[rr, cc]) <= gap:
+                    continue
+                ra, rb = _root(parent, a), _root(parent, b)
+                if ra != rb:
+                    parent[max(ra, rb)] = min(ra, rb)
+    comp = np.empty(n, np.int64)
+    label = np.full(n, -1, np.int64)
+    nxt = 0
+    for i in range(n):
+        root = _root(parent, i)
+        if label[root] < 0:
+            label[root] = nxt
+            nxt += 1
+        comp[i] = label[root]
+    return comp
