@@ -55,3 +55,32 @@ def test_small_clusters_are_noise() -> None:
     pts = affordable_points(s, PlannerConfig())
     c = cluster_points(pts, d, PlannerConfig())
     assert c.count == 1 and c.size[0] == 9
+
+
+def test_pixel_components_number_components_as_scipy_does() -> None:
+    """The compiled union-find against scipy's connected components on random masks and depth
+    steps: the same component of every node, numbered alike (by each one's lowest node)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from planner.compiled_scores import pixel_components
+
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        mask = rng.random((30, 40)) < 0.6
+        depth = (0.5 + 0.02 * rng.integers(0, 3, mask.shape)).astype(np.float32)
+        node = np.full(mask.shape, -1, np.int64)
+        node[mask] = np.arange(int(mask.sum()))
+        got = pixel_components(node, depth, np.float32(0.01), int(mask.sum()))
+        edges = []
+        for dr, dc in ((0, 1), (1, 0)):
+            a, b = node[: 30 - dr, : 40 - dc], node[dr:, dc:]
+            da, db = depth[: 30 - dr, : 40 - dc], depth[dr:, dc:]
+            ok = (a >= 0) & (b >= 0) & (np.abs(da - db) <= 0.01)
+            edges.append((a[ok], b[ok]))
+        r = np.concatenate([e[0] for e in edges])
+        c = np.concatenate([e[1] for e in edges])
+        n = int(mask.sum())
+        graph = coo_matrix((np.ones(r.size, np.int8), (r, c)), shape=(n, n))
+        _, want = connected_components(graph, directed=False)
+        assert got.max() > 5 and np.array_equal(got, want)
