@@ -258,56 +258,58 @@ def greedy_suppress(
     rotations: np.ndarray,
     distance: float,
     limit: float,
-    sorted_rows: np.ndarray,
-    starts: np.ndarray,
     lo: np.ndarray,
     dims: np.ndarray,
     cube: float,
 ) -> np.ndarray:
     """Greedy non-maximum suppression over ``order`` (planner/ranking.py ``suppress``): a
     grasp within ``distance`` metres (inclusive, as scipy's ball query) and ``limit`` radians
-    (plus 1e-9) of a better kept one is folded into it. ``positions`` (C, 3) are binned in
-    cubes of ``cube`` (a hair over ``distance``, so that a neighbour lies in the 27 cubes
-    around even where rounding puts it on a cube's face) from ``lo`` over ``dims``:
-    ``sorted_rows`` lists the rows cube by cube and ``starts`` (cubes + 1,) where each cube's
-    run begins. Returns the kept rows."""
+    (plus 1e-9) of a better kept one is folded into it. Taken in rank order, a grasp is kept
+    unless a kept one is that close, so only the kept grasps are searched: they are binned as
+    they are kept in cubes of ``cube`` (a hair over ``distance``, so that a neighbour lies in
+    the 27 cubes around even where rounding puts it on a cube's face) from ``lo`` over
+    ``dims``. Returns the kept rows in order."""
     n = order.size
-    rank = np.empty(positions.shape[0], np.int64)
-    for r in range(n):
-        rank[order[r]] = r
-    suppressed = np.zeros(positions.shape[0], np.bool_)
+    head = np.full(dims[0] * dims[1] * dims[2], -1, np.int64)
+    nxt = np.full(positions.shape[0], -1, np.int64)
     kept = np.empty(n, np.int64)
     n_kept = 0
     r2 = distance * distance
     for r in range(n):
-        a = order[r]
-        if suppressed[a]:
-            continue
-        kept[n_kept] = a
-        n_kept += 1
-        g0 = int(np.floor((positions[a, 0] - lo[0]) / cube))
-        g1 = int(np.floor((positions[a, 1] - lo[1]) / cube))
-        g2 = int(np.floor((positions[a, 2] - lo[2]) / cube))
+        b = order[r]
+        g0 = int(np.floor((positions[b, 0] - lo[0]) / cube))
+        g1 = int(np.floor((positions[b, 1] - lo[1]) / cube))
+        g2 = int(np.floor((positions[b, 2] - lo[2]) / cube))
+        folded = False
         for x in range(max(g0 - 1, 0), min(g0 + 2, dims[0])):
             for y in range(max(g1 - 1, 0), min(g1 + 2, dims[1])):
                 for z in range(max(g2 - 1, 0), min(g2 + 2, dims[2])):
-                    q = (x * dims[1] + y) * dims[2] + z
-                    for s in range(starts[q], starts[q + 1]):
-                        b = sorted_rows[s]
-                        if rank[b] <= r or suppressed[b]:
-                            continue
+                    a = head[(x * dims[1] + y) * dims[2] + z]
+                    while a >= 0 and not folded:
                         dx = positions[a, 0] - positions[b, 0]
                         dy = positions[a, 1] - positions[b, 1]
                         dz = positions[a, 2] - positions[b, 2]
-                        if dx * dx + dy * dy + dz * dz > r2:
-                            continue
-                        tr = 0.0
-                        for i in range(3):
-                            for j in range(3):
-                                tr += rotations[a, i, j] * rotations[b, i, j]
-                        cos = min(max((tr - 1.0) / 2.0, -1.0), 1.0)
-                        if np.arccos(cos) <= limit + 1e-9:
-                            suppressed[b] = True
+                        if dx * dx + dy * dy + dz * dz <= r2:
+                            tr = 0.0
+                            for i in range(3):
+                                for j in range(3):
+                                    tr += rotations[a, i, j] * rotations[b, i, j]
+                            cos = min(max((tr - 1.0) / 2.0, -1.0), 1.0)
+                            folded = np.arccos(cos) <= limit + 1e-9
+                        a = nxt[a]
+                    if folded:
+                        break
+                if folded:
+                    break
+            if folded:
+                break
+        if folded:
+            continue
+        kept[n_kept] = b
+        n_kept += 1
+        q = (g0 * dims[1] + g1) * dims[2] + g2
+        nxt[b] = head[q]
+        head[q] = b
     return kept[:n_kept]
 
 

@@ -125,19 +125,17 @@ def suppress(
     if order.size == 0:
         return order
     cube = distance * (1 + 1e-6)
-    binned = _bin_positions(positions, cube)
-    if binned is not None:  # compiled: one pass, no Python loop over the candidates
+    grid = _cube_grid(positions, cube)
+    if grid is not None:  # compiled: one pass, no Python loop over the candidates
         from planner.compiled import greedy_suppress
 
-        rows, starts, lo, dims = binned
+        lo, dims = grid
         return greedy_suppress(
             np.asarray(order, np.int64),
             np.ascontiguousarray(positions, dtype=np.float64),
             np.ascontiguousarray(rotations, dtype=np.float64),
             distance,
             math.radians(angle_deg),
-            rows,
-            starts,
             lo,
             dims,
             cube,
@@ -164,18 +162,11 @@ MAX_NMS_CUBES = 2**24
 """Most cubes the compiled suppression bins positions into; wider spreads use the KD-tree."""
 
 
-def _bin_positions(
-    positions: np.ndarray, cube: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-    """(C, 3) positions binned in cubes of ``cube`` metres: rows cube by cube, each cube's
-    start (cubes + 1,), the origin (3,) and the cubes per axis (3,); None when too many."""
+def _cube_grid(positions: np.ndarray, cube: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """The origin (3,) and cubes per axis (3,) of cubes of ``cube`` metres over (C, 3)
+    positions; None when there would be more than :data:`MAX_NMS_CUBES`."""
     lo = positions.min(axis=0)
     span = np.floor((positions.max(axis=0) - lo) / cube) + 1
     if not np.all(np.isfinite(span)) or float(np.prod(span)) > MAX_NMS_CUBES:
         return None
-    dims = span.astype(np.int64)
-    g = np.minimum(np.floor((positions - lo) / cube).astype(np.int64), dims - 1)
-    key = (g[:, 0] * dims[1] + g[:, 1]) * dims[2] + g[:, 2]
-    rows = np.argsort(key, kind="stable").astype(np.int64)
-    starts = np.searchsorted(key[rows], np.arange(int(np.prod(dims)) + 1)).astype(np.int64)
-    return rows, starts, lo.astype(np.float64), dims
+    return lo.astype(np.float64), span.astype(np.int64)
