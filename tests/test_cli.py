@@ -60,3 +60,26 @@ def test_installed_entry_point() -> None:
     )
     assert r.returncode == 0, r.stderr
     assert "single-cup grasp" in r.stdout and "why" in r.stdout
+
+
+def test_a_reader_that_stops_early_ends_the_output_quietly(tmp_path: Path) -> None:
+    """`multicup audit list | head -1`: when the reader closes the pipe, multicup stops with
+    the shell's status for a broken pipe (141) and says nothing on stderr."""
+    from robot_bridge.audit import AuditLog
+
+    log = AuditLog(tmp_path / "a.db")
+    for k in range(3000):
+        log.append("plan", {"k": k, "note": "x" * 40}, plan_id=f"p{k}", sync=False)
+    log.close()
+    exe = Path(sys.executable).parent / "multicup"
+    proc = subprocess.Popen(
+        [str(exe), "audit", "list", "--db", str(tmp_path / "a.db"), "--limit", "3000"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    assert proc.stdout is not None and proc.stderr is not None
+    assert proc.stdout.readline()  # one line, as `head -1` reads, then the reader goes
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141, err
+    assert err == ""
