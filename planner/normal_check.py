@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from planner.cube_grid import cube_grid, cube_keys
 from planner.engines import Candidates
 
 
@@ -151,34 +152,61 @@ def merge_checked(parts: list[CheckedCandidates], n_cups: int) -> CheckedCandida
     )
 
 
-POINT_BIN_CELLS = 2**24
-"""Most cubes of the compiled check's point bins (their start table is 8 bytes a cube); a
-cloud spread wider (a far outlier) is checked with the KD-tree instead."""
-
-
 DENSE_CUBE_POINTS = 80
 """Points a point lies with, on average, in its cube of contact_tol, beyond which the compiled
 check bins in cubes of half that (measured: 20 % faster on a bin seen from 0.55 m, 25 %
 slower on the real scene, where the average is 48)."""
 
 
-def _bin(
-    points: np.ndarray, cell: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-    """(N, 3) points binned in cubes of ``cell`` metres: the point order cube by cube, each
-    cube's start (cubes + 1,), the origin (3,) and the cubes per axis (3,); None when they
-    would be more than :data:`POINT_BIN_CELLS`."""
-    lo = points.min(axis=0) if len(points) else np.zeros(3)
-    span = (points.max(axis=0) - lo) / cell if len(points) else np.zeros(3)
-    if not np.all(np.isfinite(span)) or float(np.prod(np.floor(span) + 1)) > POINT_BIN_CELLS:
+@dataclass(frozen=True)
+class PointBins:
+    """The affordable points binned for the compiled check, once per plan.
+
+    Attributes:
+        points: (N, 3) float64 metres, sorted cube by cube.
+        order: (N,) int64 original index of each sorted point (a stable sort).
+        starts: (cubes + 1,) int64 where each cube's run of points begins.
+        lo: (3,) metres, the origin of cube (0, 0, 0). dims: (3,) cubes per axis.
+        cell: metres, the cubes' edge.
+    """
+
+    points: np.ndarray
+    order: np.ndarray
+    starts: np.ndarray
+    lo: np.ndarray
+    dims: np.ndarray
+    cell: float
+
+
+def _bin(points: np.ndarray, cell: float) -> PointBins | None:
+    grid = cube_grid(points, cell)
+    if grid is None:
         return None
-    dims = (np.floor(span) + 1).astype(np.int64)
-    g = np.minimum(np.floor((points - lo) / cell).astype(np.int64), dims - 1)
-    key = (g[:, 0] * dims[1] + g[:, 1]) * dims[2] + g[:, 2]
+    lo, dims = grid
+    key = cube_keys(points, lo, dims, cell)
     order = np.argsort(key, kind="stable").astype(np.int64)
     counts = np.bincount(key, minlength=int(np.prod(dims)))
     starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    return order, starts, lo.astype(np.float64), dims
+    return PointBins(
+        np.ascontiguousarray(points[order], dtype=np.float64), order, starts, lo, dims, cell
+    )
+
+
+def bin_points(points: np.ndarray, contact_tol: float) -> PointBins | None:
+    """(N, 3) points binned in cubes of ``contact_tol`` (the nearest point within it lies in
+    the cubes around the centre's), or of half that for a dense cloud; None when they spread
+    over more than :data:`planner.cube_grid.MAX_CUBES` cubes (use :func:`check_normals`)."""
+    bins = _bin(points, contact_tol)
+    if bins is None:
+        return None
+    counts = np.diff(bins.starts)
+    # A dense cloud (a camera close to the bin) puts over a hundred points in a cube of
+    # contact_tol: halve the cubes there, the search then scans a quarter of the points.
+    if (counts * counts).sum() > DENSE_CUBE_POINTS * max(len(points), 1):
+        finer = _bin(points, contact_tol / 2)
+        if finer is not None:
+            return finer
+    return bins
 
 
 def check_normals_binned(
@@ -186,32 +214,18 @@ def check_normals_binned(
     rotations: np.ndarray,
     tcp: np.ndarray,
     cup_positions: np.ndarray,
-    points: np.ndarray,
+    bins: PointBins,
     normals: np.ndarray,
     contact_tol: float,
     normal_tol_deg: float,
     min_cups: int,
     relax: bool,
-) -> CheckedCandidates | None:
-    """:func:`check_normals` by the compiled kernel over points binned in cubes of
-    ``contact_tol`` (half that for dense clouds), the same answers (planner/compiled.py).
-    ``rotations``: (K, 3, 3) of the orientations the candidates index; ``tcp``: (C, 3)
-    metres. None when the points spread over more than :data:`POINT_BIN_CELLS` cubes (use
-    :func:`check_normals`)."""
+) -> CheckedCandidates:
+    """:func:`check_normals` by the compiled kernel over the binned points (:func:`bin_points`),
+    the same answers (planner/compiled.py). ``rotations``: (K, 3, 3) of the orientations the
+    candidates index; ``tcp``: (C, 3) metres; ``normals``: (N, 3) in the points' own order."""
     from planner.compiled import nearest_checks
 
-    binned = _bin(points, contact_tol)
-    if binned is None:
-        return None
-    order, starts, lo, dims = binned
-    counts = np.diff(starts)
-    cell = contact_tol
-    # A dense cloud (a camera close to the bin) puts over a hundred points in a cube of
-    # contact_tol: halve the cubes there, the search then scans a quarter of the points.
-    if (counts * counts).sum() > DENSE_CUBE_POINTS * max(len(points), 1):
-        finer = _bin(points, contact_tol / 2)
-        if finer is not None:
-            (order, starts, lo, dims), cell = finer, contact_tol / 2
     cos_tol = math.cos(math.radians(normal_tol_deg)) - 1e-12
     contact, ok, checked, alive, no_contact = nearest_checks(
         cands.orientation,
@@ -219,13 +233,13 @@ def check_normals_binned(
         cands.mask,
         np.ascontiguousarray(rotations, dtype=np.float64),
         np.ascontiguousarray(cup_positions, dtype=np.float64),
-        np.ascontiguousarray(points[order], dtype=np.float64),
+        bins.points,
         np.ascontiguousarray(normals, dtype=np.float64),
-        order,
-        starts,
-        lo,
-        dims,
-        cell,
+        bins.order,
+        bins.starts,
+        bins.lo,
+        bins.dims,
+        bins.cell,
         contact_tol,
         cos_tol,
         min_cups,

@@ -21,6 +21,7 @@ from planner.gripper import Gripper
 from planner.kernels import check_encodable, half_size, kernel_offsets
 from planner.normal_check import (
     CheckedCandidates,
+    bin_points,
     check_normals,
     check_normals_binned,
     cup_centers,
@@ -219,26 +220,30 @@ def _normal_stage(
             f"{need / 2**20:.0f} MiB, expected at most max_memory_bytes = "
             f"{cfg.max_memory_bytes / 2**20:.0f} MiB; choose a larger voxel_size or angle_step_deg"
         )
-    tree: cKDTree | None = None
+    relax = cfg.normal_check == "relax"
+    # Binned once for all chunks; points spread too wide to bin go to the KD-tree instead,
+    # which answers the same.
+    bins = bin_points(pts.points, cfg.contact_tolerance)
+    tree = cKDTree(pts.points) if bins is None else None
     parts = []
     for c0 in range(0, cands.count, chunk):
         part = cands.take(slice(c0, c0 + chunk))
         tcp = grid.centers(part.cell)
-        relax = cfg.normal_check == "relax"
-        found = check_normals_binned(
-            part,
-            orients.rotations,
-            tcp,
-            ctx.gripper.cup_positions,
-            pts.points,
-            pts.normals,
-            cfg.contact_tolerance,
-            cfg.normal_tol_deg,
-            cfg.min_cups,
-            relax,
-        )
-        if found is None:  # points spread too wide to bin: the KD-tree answers the same
-            tree = tree if tree is not None else cKDTree(pts.points)
+        if bins is not None:
+            found = check_normals_binned(
+                part,
+                orients.rotations,
+                tcp,
+                ctx.gripper.cup_positions,
+                bins,
+                pts.normals,
+                cfg.contact_tolerance,
+                cfg.normal_tol_deg,
+                cfg.min_cups,
+                relax,
+            )
+        else:
+            assert tree is not None
             rot = orients.rotations[part.orientation]
             centers = cup_centers(rot, tcp, ctx.gripper.cup_positions)
             found = check_normals(

@@ -9,6 +9,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from planner.clustering import Clusters
+from planner.cube_grid import cube_grid
 from planner.points import project
 from planner.result import rotation_angle
 
@@ -76,24 +77,12 @@ def _weighted_mean(w: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 def _principal_axis(member: np.ndarray, points: np.ndarray) -> np.ndarray:
     """(C, 3) unit principal axis (sign arbitrary) of the member points of each candidate:
-    (C, n) bool members (at least two each), (C, n, 3) points."""
+    (C, n) bool members (three or more each: two are handled in planner/compiled_scores.py),
+    (C, n, 3) points."""
     w = member.astype(np.float64)
     q = points - _weighted_mean(w, points)[:, None, :]
-    out = np.empty((member.shape[0], 3))
-    two = member.sum(axis=1) == 2
-    if two.any():
-        # Two points: the axis is their difference (the covariance's only non-zero direction);
-        # eigh's answer for two coincident points is the last basis vector.
-        first = np.argmax(member[two], axis=1)
-        a = q[two][np.arange(first.size), first]
-        norm = np.linalg.norm(a, axis=1, keepdims=True)
-        out[two] = np.where(norm > 0, a / np.where(norm > 0, norm, 1.0), np.array([0, 0, 1.0]))
-    more = ~two
-    if more.any():
-        qw = q[more] * w[more][:, :, None]
-        cov = np.matmul(qw.transpose(0, 2, 1), q[more])
-        out[more] = np.linalg.eigh(cov)[1][:, :, 2]
-    return out
+    cov = np.matmul((q * w[:, :, None]).transpose(0, 2, 1), q)
+    return np.asarray(np.linalg.eigh(cov)[1][:, :, 2])
 
 
 def sort_order(
@@ -125,7 +114,7 @@ def suppress(
     if order.size == 0:
         return order
     cube = distance * (1 + 1e-6)
-    grid = _cube_grid(positions, cube)
+    grid = cube_grid(positions, cube)
     if grid is not None:  # compiled: one pass, no Python loop over the candidates
         from planner.compiled import greedy_suppress
 
@@ -156,17 +145,3 @@ def suppress(
             close = rotation_angle(rotations[idx][None], rotations[near]) <= limit + 1e-9
             suppressed[near[close]] = True
     return np.asarray(kept, dtype=np.int64)
-
-
-MAX_NMS_CUBES = 2**24
-"""Most cubes the compiled suppression bins positions into; wider spreads use the KD-tree."""
-
-
-def _cube_grid(positions: np.ndarray, cube: float) -> tuple[np.ndarray, np.ndarray] | None:
-    """The origin (3,) and cubes per axis (3,) of cubes of ``cube`` metres over (C, 3)
-    positions; None when there would be more than :data:`MAX_NMS_CUBES`."""
-    lo = positions.min(axis=0)
-    span = np.floor((positions.max(axis=0) - lo) / cube) + 1
-    if not np.all(np.isfinite(span)) or float(np.prod(span)) > MAX_NMS_CUBES:
-        return None
-    return lo.astype(np.float64), span.astype(np.int64)

@@ -91,7 +91,7 @@ def _same_check(a, b) -> None:  # type: ignore[no-untyped-def]
 
 def test_the_compiled_check_answers_as_the_kd_tree_on_the_real_scene(real_scene) -> None:  # type: ignore[no-untyped-def]
     from planner import Gripper, PlannerConfig, plan
-    from planner.normal_check import check_normals_binned
+    from planner.normal_check import bin_points, check_normals_binned
 
     g = Gripper.load("four_cup")
     r = plan(real_scene, g, PlannerConfig(contact=False))
@@ -106,17 +106,19 @@ def test_the_compiled_check_answers_as_the_kd_tree_on_the_real_scene(real_scene)
             cands, centers, rots[cands.orientation][:, :, 2], tree, a.points.normals,
             0.0087, 15.0, 2, relax,
         )  # fmt: skip
+        bins = bin_points(a.points.points, 0.0087)
+        assert bins is not None and bins.cell == 0.0087  # the real scene is not a dense cloud
         got = check_normals_binned(
-            cands, rots, tcp, g.cup_positions, a.points.points, a.points.normals,
+            cands, rots, tcp, g.cup_positions, bins, a.points.normals,
             0.0087, 15.0, 2, relax,
         )  # fmt: skip
-        assert got is not None and ref.candidates.count > 100
+        assert ref.candidates.count > 100
         _same_check(got, ref)
 
 
 def test_the_compiled_check_answers_as_the_kd_tree_on_random_clouds() -> None:
     """Random clouds and candidates around them, several tolerances, both modes."""
-    from planner.normal_check import check_normals_binned
+    from planner.normal_check import bin_points, check_normals_binned
     from planner.orientations import rotation
 
     for seed in range(6):
@@ -141,36 +143,33 @@ def test_the_compiled_check_answers_as_the_kd_tree_on_random_clouds() -> None:
                 cands, centers, rots[cands.orientation][:, :, 2], cKDTree(pts), nrm,
                 tol, deg, 1, relax,
             )  # fmt: skip
-            got = check_normals_binned(cands, rots, tcp, cups, pts, nrm, tol, deg, 1, relax)
-            assert got is not None
+            bins = bin_points(pts, tol)
+            assert bins is not None
+            got = check_normals_binned(cands, rots, tcp, cups, bins, nrm, tol, deg, 1, relax)
             _same_check(got, ref)
 
 
 def test_points_too_widely_spread_to_bin_are_left_to_the_kd_tree() -> None:
-    from planner.normal_check import check_normals_binned
+    from planner.normal_check import bin_points
 
     pts = np.array([[0.0, 0, 0.5], [5000.0, 5000.0, 5000.0]])
-    cands = Candidates(np.zeros(1, np.int64), np.zeros((1, 3), np.int64), np.array([0b11]))
-    out = check_normals_binned(
-        cands, np.eye(3)[None], np.zeros((1, 3)), np.zeros((2, 3)), pts, -np.eye(3)[[2, 2]],
-        0.001, 15.0, 2, False,
-    )  # fmt: skip
-    assert out is None
+    assert bin_points(pts, 0.001) is None
 
 
 def test_the_compiled_check_on_a_dense_cloud_bins_finer_and_answers_the_same() -> None:
     from planner import normal_check
-    from planner.normal_check import check_normals_binned
+    from planner.normal_check import bin_points, check_normals_binned
 
     rng = np.random.default_rng(11)
     pts = rng.uniform(-0.01, 0.01, (20000, 3))
     nrm = rng.normal(size=pts.shape)
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-    binned = normal_check._bin(pts, 0.01)
-    assert binned is not None
-    starts = binned[1]
-    counts = np.diff(starts)
+    coarse = normal_check._bin(pts, 0.01)
+    assert coarse is not None
+    counts = np.diff(coarse.starts)
     assert (counts * counts).sum() > normal_check.DENSE_CUBE_POINTS * len(pts)
+    bins = bin_points(pts, 0.01)
+    assert bins is not None and bins.cell == 0.005
     rots = np.stack([np.eye(3)] * 3)
     cups = np.array([[0.004, 0, 0], [-0.004, 0, 0]])
     cands = Candidates(rng.integers(0, 3, 500), np.zeros((500, 3), np.int64), np.full(500, 3))
@@ -181,6 +180,6 @@ def test_the_compiled_check_on_a_dense_cloud_bins_finer_and_answers_the_same() -
             cands, centers, rots[cands.orientation][:, :, 2], cKDTree(pts), nrm,
             0.01, 60.0, 1, relax,
         )  # fmt: skip
-        got = check_normals_binned(cands, rots, tcp, cups, pts, nrm, 0.01, 60.0, 1, relax)
-        assert got is not None and 0 < ref.candidates.count < 500
+        got = check_normals_binned(cands, rots, tcp, cups, bins, nrm, 0.01, 60.0, 1, relax)
+        assert 0 < ref.candidates.count < 500
         _same_check(got, ref)

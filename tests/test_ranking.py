@@ -97,7 +97,7 @@ def test_compiled_suppression_keeps_what_the_kd_tree_loop_keeps(real_scene, monk
         for d, a in ((0.01, 10.0), (0.005, 10.0), (0.02, 30.0)):
             fast = ranking.suppress(order, pos, rot, d, a)
             with monkeypatch.context() as m:
-                m.setattr(ranking, "_cube_grid", lambda p, c: None)
+                m.setattr(ranking, "cube_grid", lambda p, c: None)
                 slow = ranking.suppress(order, pos, rot, d, a)
             assert 0 < len(slow) < len(order)
             assert np.array_equal(fast, slow)
