@@ -242,23 +242,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     summaries, cups = [], {}
     for name in args.gripper:
         gripper = Gripper.load(name)
-        use = scenes
-        if args.affordance.startswith("learned"):
-            from planner.affordance_net import learned_affordance, parse_learned
+        from planner.scene_sources import apply_affordance
 
-            model = parse_learned(args.affordance)
-            use = [
-                s.with_affordance(learned_affordance(s.depth, s.K, s.color, model)) for s in scenes
-            ]
-        elif args.affordance == "analytic":
-            from planner.affordance import analytic_affordance
-
-            use = [
-                s.with_affordance(
-                    analytic_affordance(s.depth, s.K, gripper.cup_radius, mask=_object_mask(s))
-                )
-                for s in scenes
-            ]
+        use = [apply_affordance(s, args.affordance, gripper.cup_radius) for s in scenes]
         sets = sorted({s.name.split("-")[0] for s in use})
         for obj_set in sets:
             group = [s for s in use if s.name.split("-")[0] == obj_set]
@@ -271,12 +257,6 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     print((Path(args.out) / "summary.md").read_text())
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
-
-
-def _object_mask(scene: Scene) -> np.ndarray | None:
-    """Where the analytic estimate may score: the objects (as background subtraction gives)."""
-    ids = scene.truth.get("object_id")
-    return None if ids is None else np.asarray(ids) > 0
 
 
 def _cmd_experiment(args: argparse.Namespace) -> int:

@@ -13,8 +13,10 @@ to build, the per-sample pixel look-ups a few microseconds per cup. From those p
 
 * a **plane** (robust least squares: inliers near the median height, refitted) gives the cup's
   surface normal, its **tilt** against the approach and its **roughness** (RMS off the plane);
-* **lip coverage**: the rim is cut into angular sectors; a sector is covered when a sample at the
-  lip (0.9 r or r) shows surface within ``lip_tolerance`` of the plane and not on another cluster;
+* **lip coverage**: the rim is cut into angular sectors; a sector is covered when both its lip
+  samples (0.9 r and r) show surface within ``lip_tolerance`` of the plane and not on another
+  cluster (the judge fails a lip only when nothing lies within r +- 1 mm: the sample at r keeps
+  a millimetre of margin against a face's edge seen a pixel off);
 * the cup's **object**: the majority cluster label on the plane under the disc (n_obj counts
   these); samples of a second cluster on the plane mean the disc spans two objects.
 
@@ -202,8 +204,9 @@ def contact_multi(
     The candidates are examined in ranked order, each object combination in turn
     (:func:`interleaved_order`), until ``contact_keep`` survive or ``contact_max_candidates``
     were examined. The survivors are scored with the clusters really under their discs (so
-    n_obj counts objects, not centre pixels) and sorted as the ranking stage sorts, a tie in J
-    going to the candidate ranked better before; with ``nms`` duplicates are folded again,
+    n_obj counts objects, not centre pixels) and sorted as the ranking stage sorts, but on J
+    times the mean seal estimate of the active cups, a tie going to the candidate ranked better
+    before; with ``nms`` duplicates are folded again,
     since refined poses of neighbouring lattice samples often coincide.
     """
     view = ContactView(depth, K, clusters.labels)
@@ -232,7 +235,13 @@ def contact_multi(
     # Ties in J go to the better place in the ranking stage's order (which broke them by the
     # lattice approach's squareness): after refinement every tilt is near zero, and breaking
     # ties on its noise would make the best grasp jump across the bin.
-    final = sort_order(n_obj, scores.sum(axis=1), res.source.astype(float), config.score_tie_tol)
+    # J is weighted by the cups' mean seal estimate: between grasps of as many objects, the
+    # one whose cups really seal better (squarer, on flatter surface) comes first; the paper's
+    # J alone ranks a pair of fruits held off their tops like one held on them.
+    seal = np.where(res.active, res.seal, 0.0).sum(axis=1) / n_on
+    final = sort_order(
+        n_obj, scores.sum(axis=1) * seal, res.source.astype(float), config.score_tie_tol
+    )
     folded = 0
     if config.nms:
         kept = suppress(final, res.positions, res.rotations, config.nms_distance, config.nms_angle)

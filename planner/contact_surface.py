@@ -41,7 +41,14 @@ CYLINDER_STEP = 0.015
 """Metres between the sampled levels of a cylinder, so that at tilts up to 60 degrees the
 projections of neighbouring levels overlap in the image."""
 MIN_CYLINDER_HITS = 2
-"""Observed points inside a cylinder that fail it (a single one may be a flying pixel)."""
+"""Observed points inside a cylinder (or samples of it hidden from the camera) that fail it (a
+single one may be a flying pixel)."""
+HIDDEN_MARGIN = 0.006
+"""Metres a cylinder sample must lie behind the observed surface on its line of sight to count
+as hidden (depth noise and the judge's 5 mm clearance)."""
+HIDDEN_MIN_SHARE = 0.05
+"""Least share of a cylinder's samples hidden for them to count: an occluder hides many, a few
+flying pixels in front of it (1 pixel in 60 in the planner fuzzer's spiky scenes) only some."""
 FIRST_BAND_TILT_DEG = 30.0
 """The first plane fit takes samples within r tan(30 deg) + lip_tolerance of the median height:
 the lattice approach may be up to normal_tol (15 deg) plus image-normal noise off the surface."""
@@ -269,7 +276,7 @@ def fit_discs(
     other = (lab > 0) & (lab != label[:, None])
     foreign = np.count_nonzero(on & other, axis=1)
     lip = (on & ~other)[:, -LIP_RINGS * sectors :].reshape(-1, LIP_RINGS, sectors)
-    coverage = lip.any(axis=1).mean(axis=1)
+    coverage = lip.mean(axis=(1, 2))
     point = centers + ga[:, None] * a
     if curvature:
         deformation, curved, lip_rms = _lip_deformation(x / r, y / r, z, on, r)
@@ -334,7 +341,8 @@ def cylinder_hits(
     view: ContactView,
     params: ContactParams,
 ) -> np.ndarray:
-    """Observed points inside each cup's clearance cylinder, (M,) int.
+    """Observed points inside each cup's clearance cylinder plus the cylinder's samples hidden
+    behind an observed surface (when at least :data:`HIDDEN_MIN_SHARE` of them are), (M,) int.
 
     ``base``: (M, 3) metres, the contact surface under each cup centre; ``rotations``: (M, 3, 3)
     (column 2 the approach); ``floor``: (M,) metres, points this far above the base or less
@@ -356,7 +364,14 @@ def cylinder_hits(
         inside = (
             (up > floor[:, None]) & (up < height) & (loc[..., 0] ** 2 + loc[..., 1] ** 2 < rc * rc)
         )
-    return np.count_nonzero(inside, axis=1)
+        # A sample the camera cannot see (a surface stands in front of it on its line of
+        # sight) may be inside a solid: a cylinder tilted under a taller neighbour's top, or
+        # through a wall seen from its inner side, shows no point inside itself.
+        hidden = (xy[None, :, 2] > floor[:, None]) & (q[..., 2] > p[..., 2] + HIDDEN_MARGIN)
+    n_hidden = np.count_nonzero(hidden, axis=1)
+    # A flying pixel in front hides a sample or two; a real occluder hides a share of them.
+    n_hidden = np.where(n_hidden >= HIDDEN_MIN_SHARE * xy.shape[0], n_hidden, 0)
+    return np.count_nonzero(inside, axis=1) + n_hidden
 
 
 @lru_cache(maxsize=8)

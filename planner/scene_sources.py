@@ -62,14 +62,19 @@ def resolve_scene(source: str, affordance: str | None = None, cup_radius: float 
 
 def apply_affordance(scene: Scene, affordance: str | None, cup_radius: float = 0.01) -> Scene:
     """``scene`` with the map ``affordance`` names: None, "file" or "truth" keep the scene's
-    own (the file's, or a generated bin's ground truth); "analytic" the depth-only estimate;
+    own (the file's, or a generated bin's ground truth); "analytic" the depth-only estimate
+    (without the support plane, the tote floor, when the scene has a camera pose);
     "learned" / "learned:FILE" the learned map of the shipped / another model."""
     if affordance in (None, "file", "truth"):
         return scene
     if affordance == "analytic":
         from planner.affordance import analytic_affordance
 
-        return scene.with_affordance(analytic_affordance(scene.depth, scene.K, cup_radius))
+        return scene.with_affordance(
+            analytic_affordance(
+                scene.depth, scene.K, cup_radius, T_world_camera=scene.T_world_camera
+            )
+        )
     if affordance.startswith("learned"):
         from planner.affordance_net import learned_affordance, parse_learned
 

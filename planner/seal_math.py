@@ -1,5 +1,6 @@
-"""Seal math shared by the analytic affordance (measured depth) and the simulation's
-ground-truth map (true depth): how well a suction cup seals at each pixel.
+"""Seal math: the published lip model's factors (shared by the seal judge, the ground-truth
+map and the planner's contact stage) and the analytic affordance's footprint score of the
+measured depth: how well a suction cup seals at each pixel.
 
 A cup pressed on the surface seals when the surface under its contact disc is flat (plane-fit
 residual of the points in the cup's footprint), the normals under it agree (their spread), the
@@ -153,15 +154,4 @@ def seal_quality(
         # The footprint's plane normal: the covariance's least-spread direction.
         out = out * tilt_factor(cup_radius, np.einsum("hwc,hwc->hw", evecs[..., 0], app))
     out[~valid] = 0.0
-    return out
-
-
-def same_object_fraction(object_id: np.ndarray, r_px: np.ndarray) -> np.ndarray:
-    """(H, W) share of each pixel's footprint (half-width ``r_px`` (H, W)) that shows the
-    pixel's own object."""
-    win = BoxWindows(r_px)
-    out = np.zeros(object_id.shape)
-    for k in np.unique(object_id):
-        m = object_id == k
-        out[m] = win.mean(m.astype(np.float64))[m]
     return out

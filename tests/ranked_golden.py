@@ -2,8 +2,12 @@
 
 ``ranked_summary`` reduces a plan to what a user sees of it: every ranked grasp's TCP position,
 approach, active cups, object count and scores, in order. ``python tests/ranked_golden.py``
-writes ``tests/data/ranked_real_scene.json`` from the code as it is; it was written once before
-the speed work (commit fd2c6c6) and tests/test_ranked_golden.py compares every later plan with it.
+writes ``tests/data/ranked_real_scene.json`` from the code as it is (``--final``: only the
+cases with the contact stage). The ranking stage's lists were written before the speed work
+(commit fd2c6c6) and tests/test_ranked_golden.py compares every later plan with them. The final
+lists were rewritten once, in December 2026, when the contact stage's behaviour changed on
+purpose (lip coverage with a millimetre of margin, cylinder samples hidden from the camera,
+survivors ordered by J times the seal estimate); the speed work has not changed them since.
 """
 
 from __future__ import annotations
@@ -47,7 +51,16 @@ def plan_case(name: str) -> PlanResult:
 
 def main() -> int:
     GOLDEN.parent.mkdir(parents=True, exist_ok=True)
-    GOLDEN.write_text(json.dumps({n: ranked_summary(plan_case(n)) for n in CASES}))
+    final_only = "--final" in sys.argv[1:]
+    old = json.loads(GOLDEN.read_text()) if final_only and GOLDEN.exists() else {}
+    GOLDEN.write_text(
+        json.dumps(
+            {
+                n: old[n] if n in old and "final" not in n else ranked_summary(plan_case(n))
+                for n in CASES
+            }
+        )
+    )
     print(f"wrote {GOLDEN} ({GOLDEN.stat().st_size / 1024:.0f} KiB)")
     return 0
 

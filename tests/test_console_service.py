@@ -165,9 +165,10 @@ def test_the_service_console_shows_the_in_process_best_grasp_of_a_frame(state: P
         assert v.result.best.to_dict() == local.best.to_dict()
         assert ranked_table(v.result, 0) == ranked_table(local, 0)
         assert v.result.artifacts.worker == "w1"
-        # The screens: the trace says who planned, the layers are drawn.
-        assert "planner service (worker w1)" in app.panels.md_trace.content
-        assert "on planner worker w1" in app.panels.md_timing.content
+        # The screens: the trace says who planned, the layers are drawn (the panels are
+        # written just after the view is stored: wait for them on a loaded machine).
+        assert wait_for(lambda: "planner service (worker w1)" in app.panels.md_trace.content)
+        assert wait_for(lambda: "on planner worker w1" in app.panels.md_timing.content)
         for layer in ("points", "voxels", "candidates", "selected"):
             assert app.layers.handles[layer], layer
         names = [str(getattr(h, "name", "")) for h in app.layers.handles["selected"]]

@@ -326,7 +326,10 @@ def test_curvature_counts_in_the_seal_estimate(two_cup: Gripper) -> None:
         view = ContactView(depth, K, np.ones(depth.shape, np.int32))
         res = check_goals(np.array([[0.0, 0.0, 0.6]]), np.array([[0.0, 0.0, -1.0]]), view, params)
         results[radius] = res
-    assert results[0.012].count == 0 and results[0.012].removed == {"lip deforms too far": 1}
+    # On a 12 mm can the rim stands 5.4 mm off the fitted plane: too far to deform, and too far
+    # for the lip sample at r to count as on the surface.
+    assert results[0.012].count == 0
+    assert set(results[0.012].removed) <= {"lip deforms too far", "lip over an edge"}
     assert results[0.03].count == 1 and results[0.03].seal[0, 0] == pytest.approx(0.73, abs=0.05)
     assert results[0.1].count == 1 and results[0.1].seal[0, 0] > 0.9
 

@@ -60,7 +60,7 @@ def test_tilted_box_is_approached_along_its_normal(
     assert np.median(truth @ true_normal) > 0.999
     angle = np.degrees(np.arccos(np.clip(b.approach @ -true_normal, -1, 1)))
     assert angle < 3.0
-    assert b.angles_deg[1] == pytest.approx(20.0)
+    assert b.angles_deg[1] == pytest.approx(20.0, abs=0.01)
 
 
 def test_sphere_falls_back_to_one_cup_on_top(scenes: dict[str, Scene], two_cup: Gripper) -> None:

@@ -1,4 +1,6 @@
-"""The planner's speed work leaves the ranked lists on the real scene as they were.
+"""The planner's speed work leaves the ranked lists on the real scene as they were (the
+ranking stage's since before the speed work; the contact stage's since its deliberate change
+of December 2026, see tests/ranked_golden.py).
 
 The one documented difference: grasps whose scores agree to 1e-8 (true ties, e.g. two cup
 pairs of a symmetric gripper on one flat face) may come in either order, since the faster

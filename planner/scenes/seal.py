@@ -3,21 +3,18 @@ along the surface normal (or along a given direction), seals at each pixel of th
 
 The map is what the planner may be given as its affordance (``--affordance truth``). It is not
 what judges a grasp: :mod:`planner.scenes.seal_judge` does that on the true meshes, with the
-grasp's own approach. The math is :func:`planner.seal_math.seal_quality` (shared with the
-analytic estimate); here the footprint must also lie on one object.
+grasp's own approach. Both use one model, the published lip model of SuctionNet-1Billion
+(:mod:`planner.scenes.lip_seal` asks it of the true depth image at every pixel), so that the
+map calls sealing what the judge calls sealing. (Until December 2026 the map scored the
+footprint's flatness and normal spread, :func:`planner.seal_math.seal_quality`: stricter than
+the judge on curved surfaces, so that it refused 43 % of the fruit pixels where a cup seals.)
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from planner.seal_math import (
-    COMPLIANT_RESIDUAL_MAX,
-    COMPLIANT_SPREAD_MAX,
-    same_object_fraction,
-    seal_quality,
-    window_px,
-)
+from planner.scenes.lip_seal import lip_seal_map
 
 
 def truth_affordance(
@@ -29,19 +26,8 @@ def truth_affordance(
     approach: np.ndarray | None = None,
 ) -> np.ndarray:
     """(H, W) float32 in [0, 1]: ground-truth seal affordance on the true (noise-free) depth
-    (H, W) metres with true normals (H, W, 3), objects only (``object_id`` <= 0 scores 0), for
-    a compliant bellows cup of ``cup_radius`` metres. Each pixel's footprint is sized from its
-    own depth; ``approach`` ((3,) camera frame, optional) adds the lip's tilt against it."""
-    r = window_px(cup_radius, K, depth)
-    q = seal_quality(
-        depth,
-        K,
-        normals,
-        cup_radius,
-        COMPLIANT_RESIDUAL_MAX,
-        COMPLIANT_SPREAD_MAX,
-        same_object=same_object_fraction(object_id, r),
-        approach=approach,
-    )
-    q[object_id <= 0] = 0.0
-    return q.astype(np.float32)
+    (H, W) metres with true normals (H, W, 3) towards the camera, objects only (``object_id``
+    <= 0 scores 0), for a cup of ``cup_radius`` metres: the judge's lip score
+    (:func:`planner.scenes.lip_seal.lip_seal_map`). ``approach`` ((3,) camera frame, optional)
+    approaches every pixel along it instead of along its normal."""
+    return lip_seal_map(depth, K, normals, object_id, cup_radius, approach)
