@@ -18,7 +18,9 @@ from planner.scene import Scene
 from planner.seal_math import window_px
 
 K_VALUES = (1, 10, 50)
-MAP_NAMES = ("learned", "analytic", "normal_variance")
+MAP_NAMES = ("learned", "learned_floor", "analytic", "normal_variance")
+"""``learned_floor``: the learned map without the support plane (the tote floor) that
+:func:`planner.background.support_mask` finds from the depth and the camera pose."""
 
 
 def normal_variance_affordance(
@@ -142,12 +144,18 @@ def judge_points(scene: Scene, pts: SuctionPoints, cup_radius: float) -> np.ndar
 def scene_maps(
     scene: Scene, model: AffordanceModel | str | Path | None = None, cup_radius: float = 0.01
 ) -> dict[str, np.ndarray]:
-    """The three maps of a scene (``MAP_NAMES``): learned on the depth alone, analytic and
-    normal-variance within the object mask when the scene's truth has one."""
+    """The maps of a scene (``MAP_NAMES``): learned on the depth alone, learned without the
+    support plane (depth and camera pose), analytic and normal-variance within the object mask
+    when the scene's truth has one."""
+    from planner.background import support_mask
+
     ids = scene.truth.get("object_id")
     mask = None if ids is None else np.asarray(ids) > 0
+    learned = get_model(model).predict(scene.depth, scene.K, scene.color)
+    floor = support_mask(scene.depth, scene.K, scene.T_world_camera)
     return {
-        "learned": get_model(model).predict(scene.depth, scene.K, scene.color),
+        "learned": learned,
+        "learned_floor": np.where(floor, 0.0, learned).astype(np.float32),
         "analytic": analytic_affordance(scene.depth, scene.K, cup_radius, mask=mask),
         "normal_variance": normal_variance_affordance(scene.depth, scene.K, cup_radius, mask),
     }

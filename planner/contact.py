@@ -73,6 +73,7 @@ from planner.contact_surface import (
     fit_discs,
     observe,
 )
+from planner.fallback import within_cone
 from planner.gripper import Gripper
 from planner.orientations import direction_angles, rotation
 from planner.points import AffordablePoints
@@ -306,6 +307,7 @@ def contact_fallback(
     reach = gripper.cup_radius * max(K[0, 0], K[1, 1]) / z + 1.0
     rows, cols = points.pixels[:, 0], points.pixels[:, 1]
     inside = (rows >= reach) & (rows < h - reach) & (cols >= reach) & (cols < w - reach)
+    inside &= within_cone(points.normals, config.theta_max_deg)
     goals = fallback_goals(
         points.points,
         np.where(inside[:, None], points.normals, 0.0),

@@ -17,6 +17,12 @@ a gap between two objects shows lower surface or, at its two depth edges, a long
 GAP_DROP = 0.006
 """Metres below the shared plane at which a segment sample shows a gap (twice the lip
 tolerance: depth noise alone reaches 3 mm on a few of 48 samples)."""
+CREASE_STEP = 0.005
+"""Metres: on a crease (two faces of one object meeting at an angle) the surface between the
+contacts is continuous; a jump of more than this between neighbouring samples with readings is
+a step from one object to another."""
+CREASE_TILT_DEG = 10.0
+"""A crease's cups may each be this far off square (the approach is the mean of two faces)."""
 
 
 def merge_split_surfaces(
@@ -33,7 +39,10 @@ def merge_split_surfaces(
     objects shows the lower surface behind it) nor lacks readings for more than
     :data:`MAX_HOLE` (the gap's depth edges); where it rises, an object lies across. Two
     touching objects of exactly one height cannot be told apart from one this way and count
-    as one.
+    as one. Contacts not on one plane (two faces of one irregular object, each cup within
+    :data:`CREASE_TILT_DEG` of square) hold one object when, in addition, the surface between
+    never jumps by more than :data:`CREASE_STEP` from one reading to the next: a crease is
+    continuous, a step from one object onto another is not.
     """
     labels = res.label.copy()
     s, n = labels.shape
@@ -43,18 +52,21 @@ def merge_split_surfaces(
     base = res.centers + a[:, None, :] * res.lip_height[..., None]
     t = np.linspace(0.0, 1.0, SEAM_SAMPLES + 2)[1:-1]
     square = res.tilt_deg <= 6.0
+    fair = res.tilt_deg <= CREASE_TILT_DEG
     for i in range(n):
         for j in range(i + 1, n):
-            rows = np.flatnonzero(
+            pair = (
                 res.active[:, i]
                 & res.active[:, j]
                 & (labels[:, i] > 0)
                 & (labels[:, j] > 0)
                 & (labels[:, i] != labels[:, j])
-                & square[:, i]
-                & square[:, j]
-                & (np.abs(res.lip_height[:, i] - res.lip_height[:, j]) <= SAME_PLANE)
             )
+            flat = square[:, i] & square[:, j]
+            flat &= np.abs(res.lip_height[:, i] - res.lip_height[:, j]) <= SAME_PLANE
+            # Not on one plane: one object only across a crease, continuous and convex.
+            crease = ~flat & fair[:, i] & fair[:, j]
+            rows = np.flatnonzero(pair & (flat | crease))
             if rows.size == 0:
                 continue
             q = (
@@ -72,7 +84,20 @@ def merge_split_surfaces(
                 run = np.where(missing[:, k], run + 1, 0)
                 longest = np.maximum(longest, run)
             step = np.linalg.norm(base[rows, j] - base[rows, i], axis=1) / (t.size + 1)
-            for r in rows[~drops & (longest * step <= MAX_HOLE)]:
+            ok = ~drops & (longest * step <= MAX_HOLE)
+            ok &= ~crease[rows] | (_largest_jump(depth_off) <= CREASE_STEP)
+            for r in rows[ok]:
                 old, new = labels[r, j], labels[r, i]
                 labels[r][labels[r] == old] = new
     return labels
+
+
+def _largest_jump(depth_off: np.ndarray) -> np.ndarray:
+    """(R, T) heights along segments (NaN: no reading) -> (R,) largest change between
+    neighbouring samples that have readings (0 with fewer than two)."""
+    out = np.zeros(depth_off.shape[0])
+    for r, row in enumerate(depth_off):
+        seen = row[np.isfinite(row)]
+        if seen.size > 1:
+            out[r] = float(np.abs(np.diff(seen)).max())
+    return out

@@ -1,6 +1,7 @@
 """Stage 9: the single-cup fallback when no multiple-cup grasp survives.
 
-The goal is the affordable point with the highest affordance; the approach is -n there. For
+The goal is the affordable point with the highest affordance whose approach -n lies within
+the search's cone (``theta_max_deg`` of the optical axis); the approach is -n there. For
 every cup i and yaw sample the TCP pose that puts cup i on the goal is a candidate; the one
 with the shortest trajectory from the robot's current TCP pose wins.
 """
@@ -30,6 +31,14 @@ def pose_distance_cost(
         return trans + metres_per_radian * rotation_angle(tcp_rotation[None], rotations)
 
     return cost
+
+
+def within_cone(normals: np.ndarray, theta_max_deg: float) -> np.ndarray:
+    """(N,) bool: points whose approach (-normal, (N, 3) towards the camera) is within
+    ``theta_max_deg`` of the optical axis, the cone the multiple-cup search samples too. A
+    tote's inner wall, flat and so scored high by a depth-only map, is approached sideways
+    (90 deg): the fallback must not take it either."""
+    return -normals[:, 2] >= math.cos(math.radians(theta_max_deg)) - 1e-9
 
 
 @dataclass(frozen=True)

@@ -62,9 +62,10 @@ def resolve_scene(source: str, affordance: str | None = None, cup_radius: float 
 
 def apply_affordance(scene: Scene, affordance: str | None, cup_radius: float = 0.01) -> Scene:
     """``scene`` with the map ``affordance`` names: None, "file" or "truth" keep the scene's
-    own (the file's, or a generated bin's ground truth); "analytic" the depth-only estimate
-    (without the support plane, the tote floor, when the scene has a camera pose);
-    "learned" / "learned:FILE" the learned map of the shipped / another model."""
+    own (the file's, or a generated bin's ground truth); "analytic" the depth-only estimate;
+    "learned" / "learned:FILE" the learned map of the shipped / another model. Both estimates
+    lose the support plane (the tote floor, :func:`planner.background.support_mask`) when the
+    scene has a camera pose."""
     if affordance in (None, "file", "truth"):
         return scene
     if affordance == "analytic":
@@ -77,9 +78,13 @@ def apply_affordance(scene: Scene, affordance: str | None, cup_radius: float = 0
         )
     if affordance.startswith("learned"):
         from planner.affordance_net import learned_affordance, parse_learned
+        from planner.background import support_mask
 
         model = parse_learned(affordance)
-        return scene.with_affordance(learned_affordance(scene.depth, scene.K, scene.color, model))
+        floor = support_mask(scene.depth, scene.K, scene.T_world_camera)
+        return scene.with_affordance(
+            learned_affordance(scene.depth, scene.K, scene.color, model, mask=~floor)
+        )
     raise InputFileError(
         f"--affordance: found {affordance!r}, expected file, truth, analytic, learned or "
         "learned:FILE"

@@ -9,7 +9,13 @@ import numpy as np
 from planner.clustering import Clusters
 from planner.config import PlannerConfig
 from planner.contact import contact_fallback, goal_points, single_rows
-from planner.fallback import SingleCupCandidates, TrajectoryCost, pose_distance_cost, single_cup
+from planner.fallback import (
+    SingleCupCandidates,
+    TrajectoryCost,
+    pose_distance_cost,
+    single_cup,
+    within_cone,
+)
 from planner.gripper import Gripper
 from planner.normal_check import cup_centers
 from planner.plan_inputs import checked_cost, checked_pose
@@ -43,7 +49,10 @@ def finish_single(
         single = _fallback(goal_points(pts, g, goal), gripper, ctx.cfg, tcp_pose, trajectory_cost)
         single = replace(single, goal=g) if single is not None else None
     else:
-        single = _fallback(pts, gripper, ctx.cfg, tcp_pose, trajectory_cost)
+        # Goals only within the search's cone (the contact fallback above chose its goal so).
+        cone = within_cone(pts.normals, ctx.cfg.theta_max_deg)
+        in_cone = replace(pts, normals=np.where(cone[:, None], pts.normals, 0.0))
+        single = _fallback(in_cone, gripper, ctx.cfg, tcp_pose, trajectory_cost)
     ctx.artifacts = replace(ctx.artifacts, single=single)
     if single is None:
         ctx.record(

@@ -65,3 +65,12 @@ def test_analytic_map_scores_zero_on_the_floor(bins: list[Scene]) -> None:
     assert (aff[floor] > 0.5).mean() < 0.05
     objects = (scene.truth["object_id"] > 0) & (scene.depth > 0)
     assert (aff[objects] > 0.5).mean() > 0.2
+
+
+def test_learned_map_loses_the_floor_too(bins: list[Scene]) -> None:
+    scene = bins[0]
+    aff = apply_affordance(scene, "learned", 0.01).affordance
+    support = support_mask(scene.depth, scene.K, scene.T_world_camera)
+    assert support.sum() > 100 and aff[support].max() == 0.0
+    objects = (scene.truth["object_id"] > 0) & (scene.depth > 0)
+    assert (aff[objects] > 0.5).mean() > 0.1

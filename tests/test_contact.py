@@ -361,3 +361,30 @@ def test_observe_is_the_back_projection_of_the_pixel_each_point_projects_to() ->
             assert li == labels[row, col]
         else:
             assert np.all(np.isnan(pi)) and li == 0
+
+
+def test_a_crease_joins_one_object_and_a_step_splits_two(two_cup: Gripper) -> None:
+    """Two cups with different cluster labels: on two faces of one roof-shaped object, 8 deg
+    each way (continuous, off square, so not one plane), they hold one object; across a 6 mm
+    step between two flat tops, two."""
+    from planner.contact import merge_split_surfaces
+
+    t = math.radians(8.0)
+    left = plane_depth(np.array([-math.sin(t), 0.0, -math.cos(t)]), np.array([0.0, 0.0, 0.6]))
+    right = plane_depth(np.array([math.sin(t), 0.0, -math.cos(t)]), np.array([0.0, 0.0, 0.6]))
+    flat = plane_depth(np.array([0.0, 0.0, -1.0]), np.array([0.0, 0.0, 0.6]))
+    x = point_map(flat, K)[..., 0]
+    labels = np.where(x < 0.0, 1, 2).astype(np.int32)
+    params = params_from(PlannerConfig(), two_cup, 2)
+    counts = {}
+    for name, depth in (
+        ("crease", np.maximum(left, right)),
+        ("step", np.where(x < 0.0, flat, flat + 0.006).astype(np.float32)),
+    ):
+        view = ContactView(depth, K, labels)
+        res = check_contacts(
+            *two_cup_at((0.0, 0.0, 0.6), two_cup), two_cup.cup_positions, view, params
+        )
+        assert res.count == 1 and sorted(res.label[0].tolist()) == [1, 2], name
+        counts[name] = len(set(merge_split_surfaces(res, view, params)[0].tolist()))
+    assert counts == {"crease": 1, "step": 2}
