@@ -12,22 +12,11 @@ the judge on curved surfaces, so that it refused 43 % of the fruit pixels where 
 
 from __future__ import annotations
 
-import numpy as np
-
 from planner.scenes.lip_seal import lip_seal_map
 
+truth_affordance = lip_seal_map
+"""``truth_affordance(depth, K, normals, object_id, cup_radius, approach=None)``: (H, W)
+float32 in [0, 1], the ground-truth seal affordance on the true (noise-free) depth, the
+judge's lip score (:func:`planner.scenes.lip_seal.lip_seal_map`)."""
 
-def truth_affordance(
-    depth: np.ndarray,
-    K: np.ndarray,
-    normals: np.ndarray,
-    object_id: np.ndarray,
-    cup_radius: float,
-    approach: np.ndarray | None = None,
-) -> np.ndarray:
-    """(H, W) float32 in [0, 1]: ground-truth seal affordance on the true (noise-free) depth
-    (H, W) metres with true normals (H, W, 3) towards the camera, objects only (``object_id``
-    <= 0 scores 0), for a cup of ``cup_radius`` metres: the judge's lip score
-    (:func:`planner.scenes.lip_seal.lip_seal_map`). ``approach`` ((3,) camera frame, optional)
-    approaches every pixel along it instead of along its normal."""
-    return lip_seal_map(depth, K, normals, object_id, cup_radius, approach)
+__all__ = ["truth_affordance"]
