@@ -189,6 +189,9 @@ def test_a_watchers_next_and_grasp_number_leave_the_holders_selection(
     refusal = watcher.get_by_text("select a grasp: refused")
     refusal.first.wait_for(timeout=20000)
     theirs = watcher.get_by_label("Grasp #")
+    # The watcher's field shows the holder's choice first; typing the value it already shows
+    # would send no change (on a loaded machine the sync can come after the first refusal).
+    assert wait_for(lambda: theirs.input_value() == str(chosen + 1))
     theirs.fill("1")
     theirs.press("Enter")
     assert wait_for(lambda: refusal.count() >= 2)
