@@ -188,13 +188,16 @@ def test_a_watchers_next_and_grasp_number_leave_the_holders_selection(
     watcher.get_by_role("button", name="Next", exact=True).click()
     refusal = watcher.get_by_text("select a grasp: refused")
     refusal.first.wait_for(timeout=20000)
+    # Notifications close after 8 s: wait for this one to go, so that the next refusal is
+    # seen as new however slowly the machine answers.
+    assert wait_for(lambda: refusal.count() == 0)
     theirs = watcher.get_by_label("Grasp #")
     # The watcher's field shows the holder's choice first; typing the value it already shows
-    # would send no change (on a loaded machine the sync can come after the first refusal).
+    # would send no change (on a loaded machine the sync can come late).
     assert wait_for(lambda: theirs.input_value() == str(chosen + 1))
     theirs.fill("1")
     theirs.press("Enter")
-    assert wait_for(lambda: refusal.count() >= 2)
+    assert wait_for(lambda: refusal.count() >= 1)
     assert app.view.selected == chosen and app.view.plan_id == plan_id
     # The shared field shows the holder's choice again, in both browsers.
     assert wait_for(lambda: theirs.input_value() == str(chosen + 1))
