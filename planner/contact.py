@@ -114,6 +114,12 @@ FALLBACK_CYLINDER_DETAIL = 3
 """The fallback's cylinder is sampled this many times as densely (see ContactParams)."""
 FALLBACK_BATCH = 4
 """Fallback goals checked at a time."""
+SEAL_WEIGHT_POWER = 4
+"""The survivors are ranked on J times (mean seal estimate) to this power. The seal estimate
+is exp(-(d / 4.22 mm)^2) of the lip's deformation d; the fourth power halves that scale, so a
+few degrees of tilt outweigh J's geometric terms. On fresh fruit bins (seeds 10500-10507,
+four_cup) the first power left a median true tilt of 4.3 deg and one grasp that did not
+seal; the fourth gave 3.7 deg and every grasp sealing."""
 
 
 def fallback_goals(
@@ -206,9 +212,9 @@ def contact_multi(
     (:func:`interleaved_order`), until ``contact_keep`` survive or ``contact_max_candidates``
     were examined. The survivors are scored with the clusters really under their discs (so
     n_obj counts objects, not centre pixels) and sorted as the ranking stage sorts, but on J
-    times the mean seal estimate of the active cups, a tie going to the candidate ranked better
-    before; with ``nms`` duplicates are folded again,
-    since refined poses of neighbouring lattice samples often coincide.
+    times the active cups' mean seal estimate to :data:`SEAL_WEIGHT_POWER`, a tie going to the
+    candidate ranked better before; with ``nms`` duplicates are folded again, since refined
+    poses of neighbouring lattice samples often coincide.
     """
     view = ContactView(depth, K, clusters.labels)
     params = params_from(config, gripper, config.min_cups)
@@ -236,12 +242,16 @@ def contact_multi(
     # Ties in J go to the better place in the ranking stage's order (which broke them by the
     # lattice approach's squareness): after refinement every tilt is near zero, and breaking
     # ties on its noise would make the best grasp jump across the bin.
-    # J is weighted by the cups' mean seal estimate: between grasps of as many objects, the
-    # one whose cups really seal better (squarer, on flatter surface) comes first; the paper's
-    # J alone ranks a pair of fruits held off their tops like one held on them.
+    # J is weighted by the cups' mean seal estimate (to SEAL_WEIGHT_POWER): between grasps of
+    # as many objects, the one whose cups really seal better (squarer, on flatter surface)
+    # comes first; the paper's J alone ranks a pair of fruits held off their tops like one
+    # held on them.
     seal = np.where(res.active, res.seal, 0.0).sum(axis=1) / n_on
     final = sort_order(
-        n_obj, scores.sum(axis=1) * seal, res.source.astype(float), config.score_tie_tol
+        n_obj,
+        scores.sum(axis=1) * seal**SEAL_WEIGHT_POWER,
+        res.source.astype(float),
+        config.score_tie_tol,
     )
     folded = 0
     if config.nms:
