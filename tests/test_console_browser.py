@@ -72,6 +72,7 @@ def open_page(browser: Any, app: Any) -> Any:
 
 def use_scene(app: Any, source: str) -> None:
     """Load a fresh copy of the scene as the console's own operator, and wait for its plan."""
+    assert wait_for(lambda: not app._cycle_running(), timeout=120)  # a pick may be finishing
     assert app.arbiter.request(LOCAL)
     try:
         if app.source == source:  # choosing the entry shown again changes nothing
@@ -204,9 +205,12 @@ def test_a_watchers_next_and_grasp_number_leave_the_holders_selection(
     assert wait_for(lambda: field.input_value() == str(chosen + 1))
     # What the holder approves is the grasp the holder selected.
     seen = len(app.audit.events(kind="approval"))
+    report = app.last_report
     holder.get_by_role("button", name="Approve", exact=True).click()
     assert wait_for(lambda: len(app.audit.events(kind="approval")) > seen)
-    assert wait_for(lambda: not app._cycle_running(), timeout=60)
+    # The cycle's own report, not merely "no cycle running": the cycle may not have begun
+    # when the approval is on record.
+    assert wait_for(lambda: app.last_report is not report and not app._cycle_running(), 120)
     rec = app.audit.events(kind="approval")[seen]
     assert rec.payload["grasp_index"] == chosen and rec.plan_id == plan_id
     assert rec.session == f"browser-{holder_id}"
