@@ -29,7 +29,6 @@ def analytic_affordance(
     spread_max: float = COMPLIANT_SPREAD_MAX,
     mask: np.ndarray | None = None,
     approach: np.ndarray | None = None,
-    T_world_camera: np.ndarray | None = None,
 ) -> np.ndarray:
     """Seal quality per pixel, (H, W) float32 in [0, 1].
 
@@ -46,8 +45,6 @@ def analytic_affordance(
         approach: optional (3,) unit approach direction, camera frame (e.g. (0, 0, 1) for
             picks straight down the optical axis); the lip's tilt against it lowers the score.
             None: every pixel is approached along its own surface normal.
-        T_world_camera: optional (4, 4) camera pose, world z up: the support plane the objects
-            rest on (the tote floor, :func:`planner.background.support_mask`) then gets 0.
     """
     valid = depth > 0
     out = np.zeros(depth.shape, dtype=np.float32)
@@ -67,9 +64,5 @@ def analytic_affordance(
     )
     if mask is not None:
         score[~mask] = 0.0
-    if T_world_camera is not None:
-        from planner.background import support_mask
-
-        score[support_mask(depth, K, T_world_camera)] = 0.0
     out[:] = score
     return out

@@ -240,10 +240,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     else:
         scenes = load_scene_folder(folder)
     summaries, cups = [], {}
+    from planner.scene_sources import apply_affordance
+
     for name in args.gripper:
         gripper = Gripper.load(name)
-        from planner.scene_sources import apply_affordance
-
         use = [apply_affordance(s, args.affordance, gripper.cup_radius) for s in scenes]
         sets = sorted({s.name.split("-")[0] for s in use})
         for obj_set in sets:

@@ -68,22 +68,22 @@ def apply_affordance(scene: Scene, affordance: str | None, cup_radius: float = 0
     scene has a camera pose."""
     if affordance in (None, "file", "truth"):
         return scene
-    if affordance == "analytic":
-        from planner.affordance import analytic_affordance
-
-        return scene.with_affordance(
-            analytic_affordance(
-                scene.depth, scene.K, cup_radius, T_world_camera=scene.T_world_camera
-            )
-        )
-    if affordance.startswith("learned"):
-        from planner.affordance_net import learned_affordance, parse_learned
+    if affordance == "analytic" or affordance.startswith("learned"):
         from planner.background import support_mask
 
+        # Neither estimate knows what is an object: both lose the tote floor.
+        keep = ~support_mask(scene.depth, scene.K, scene.T_world_camera)
+        if affordance == "analytic":
+            from planner.affordance import analytic_affordance
+
+            return scene.with_affordance(
+                analytic_affordance(scene.depth, scene.K, cup_radius, mask=keep)
+            )
+        from planner.affordance_net import learned_affordance, parse_learned
+
         model = parse_learned(affordance)
-        floor = support_mask(scene.depth, scene.K, scene.T_world_camera)
         return scene.with_affordance(
-            learned_affordance(scene.depth, scene.K, scene.color, model, mask=~floor)
+            learned_affordance(scene.depth, scene.K, scene.color, model, mask=keep)
         )
     raise InputFileError(
         f"--affordance: found {affordance!r}, expected file, truth, analytic, learned or "
