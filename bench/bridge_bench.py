@@ -5,22 +5,30 @@
 * the bare Zenoh query round trip, for comparison;
 * reachability filtering of the top 50 ranked grasps of the built-in bin.
 
-Run: ``.venv/bin/python bench/bridge_bench.py [--n 300]``. Not part of the tests.
+The controllers run where a cell has them, in a process of their own (``multicup sim-cell``);
+``--in-process`` also measures them inside the bridge's process, where they compete with the
+bridge for one interpreter lock.
+
+Run: ``.venv/bin/python bench/bridge_bench.py [--n 300] [--in-process]``. Not part of the tests.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
 from planner import Gripper, PlannerConfig, plan
+from planner.result import Grasp
 from planner.scenes import builtin_scene
 from robot_bridge.audit import AuditLog
 from robot_bridge.bridge import Bridge
@@ -38,24 +46,37 @@ def stats(label: str, ms: list[float]) -> None:
     )
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--n", type=int, default=300)
-    args = ap.parse_args()
-    # The controllers' command records go to a temporary state directory, not the user's.
-    os.environ.setdefault("MULTICUP_STATE_DIR", tempfile.mkdtemp(prefix="multicup-bench-"))
-    cell = CellConfig.load().with_zenoh(router_endpoint=f"tcp/127.0.0.1:{free_loopback_port()}")
-    scene = builtin_scene("bin")
-    result = plan(scene, Gripper.load("two_cup"), PlannerConfig(nms=True))
-    grasp = result.best
-    assert grasp is not None
-    with tempfile.TemporaryDirectory() as tmp, SimCell(cell, scene) as sim:
-        bridge = Bridge(cell, AuditLog(Path(tmp) / "audit.db"), reach=sim.reach)
-        bridge.wait_ready(5.0)
-        # The simulated valve waits 50 ms for vacuum to build; take that out of the figure.
-        sim.valve.settle_s = 0.0
+@contextlib.contextmanager
+def cell_process(cell: CellConfig) -> Iterator[None]:
+    """``multicup sim-cell`` in a child process (its router on the cell's endpoint), the
+    simulated valve's 50 ms vacuum settling switched off; stopped on exit."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "console.cli", "sim-cell", "--valve-settle", "0"]
+        + ["--endpoint", cell.zenoh.router_endpoint],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()  # "sim-cell ...: ... alive ..." once it serves
+        if "alive" not in line:
+            raise RuntimeError(f"sim-cell did not start: {line!r}")
+        yield
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def measure(cell: CellConfig, grasp: Grasp, n: int, tmp: str) -> tuple[list[float], list[float]]:
+    """Approval -> valve ack and bare round trips (ms) against the controllers on ``cell``."""
+    bridge = Bridge(cell, AuditLog(Path(tmp) / f"audit-{new_id()}.db"))
+    try:
+        bridge.wait_ready(10.0)
         approval_ms, raw_ms = [], []
-        for i in range(args.n):
+        for i in range(n):
             t0 = time.perf_counter()
             bridge.approve(grasp, f"plan-{i}", "scene", "bench")
             cmd = ValveCommand(new_id(), f"plan-{i}", "scene", "bench", {"0": "off", "1": "off"})
@@ -70,14 +91,42 @@ def main() -> int:
                 "bench",
             )
             approval_ms.append((time.perf_counter() - t0) * 1000)
-        for _ in range(args.n):
+        for _ in range(n):
             cmd = ValveCommand(new_id(), "p", "scene", "bench", {})
             t0 = time.perf_counter()
             list(bridge.session.get(bridge.keys.valve_cmd, payload=cmd.to_json(), timeout=2.0))
             raw_ms.append((time.perf_counter() - t0) * 1000)
+    finally:
         bridge.close()
-    stats("approval -> valve ack (audited)", approval_ms)
-    stats("valve query round trip (bare Zenoh)", raw_ms)
+    return approval_ms, raw_ms
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--n", type=int, default=300)
+    ap.add_argument(
+        "--in-process", action="store_true", help="also with the controllers in this process"
+    )
+    args = ap.parse_args()
+    # The controllers' command records go to a temporary state directory, not the user's (the
+    # child process inherits it).
+    os.environ.setdefault("MULTICUP_STATE_DIR", tempfile.mkdtemp(prefix="multicup-bench-"))
+    cell = CellConfig.load().with_zenoh(router_endpoint=f"tcp/127.0.0.1:{free_loopback_port()}")
+    scene = builtin_scene("bin")
+    result = plan(scene, Gripper.load("two_cup"), PlannerConfig(nms=True))
+    grasp = result.best
+    assert grasp is not None
+    with tempfile.TemporaryDirectory() as tmp:
+        with cell_process(cell):
+            approval_ms, raw_ms = measure(cell, grasp, args.n, tmp)
+        stats("approval -> valve ack (audited)", approval_ms)
+        stats("valve query round trip (bare Zenoh)", raw_ms)
+        if args.in_process:
+            with SimCell(cell, scene) as sim:
+                sim.valve.settle_s = 0.0
+                in_ms, in_raw = measure(cell, grasp, args.n, tmp)
+            stats("  same, controllers in this process", in_ms)
+            stats("  bare round trip, controllers here", in_raw)
     from robot_bridge.reachability import Reachability
 
     reach = Reachability(cell)

@@ -144,6 +144,11 @@ class StageTrace:
 
 def _jsonable(value: Any) -> Any:
     """``value`` with numpy types made plain and non-finite floats made None (strict JSON)."""
+    kind = type(value)
+    if kind is float:  # most leaves (poses, scores): take them without the checks below
+        return value if math.isfinite(value) else None
+    if kind is str:
+        return value
     if isinstance(value, dict):
         return {str(k): _jsonable(v) for k, v in value.items()}
     if isinstance(value, list | tuple):

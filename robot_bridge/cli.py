@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import threading
 from pathlib import Path
@@ -14,11 +15,15 @@ __all__ = ["add_parsers", "default_audit_path"]
 
 
 def _cmd_sim_cell(args: argparse.Namespace) -> int:
+    from planner.errors import ConfigError
     from planner.gripper import Gripper
     from robot_bridge.cell_config import CellConfig
     from robot_bridge.controller import Faults
     from robot_bridge.sim import SimCell
 
+    settle = args.valve_settle
+    if not (math.isfinite(settle) and 0.0 <= settle <= 10.0):
+        raise ConfigError(f"sim-cell --valve-settle {settle!r}: expected seconds in [0, 10]")
     cell = CellConfig.load(args.config)
     if args.gripper:
         cell = cell.with_gripper(Gripper.load(args.gripper))
@@ -31,7 +36,8 @@ def _cmd_sim_cell(args: argparse.Namespace) -> int:
     valve_f = Faults(delay_s=args.fault_delay, leak_cup=args.fault_leak_cup)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    with SimCell(cell, scene, arm_f, valve_f, camera_hz=args.camera_hz, rerender=rerender):
+    with SimCell(cell, scene, arm_f, valve_f, camera_hz=args.camera_hz, rerender=rerender) as sim:
+        sim.valve.settle_s = settle
         camera = f", camera at {args.camera_hz:g} Hz" if args.camera_hz > 0 else ""
         print(
             f"sim-cell {cell.name}: router on {cell.zenoh.router_endpoint}, simulated arm and "
@@ -184,6 +190,12 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         help="the arm dies this many seconds into its next command",
     )
     p.add_argument("--fault-leak-cup", type=int, default=None, help="this cup never seals")
+    p.add_argument(
+        "--valve-settle",
+        type=float,
+        default=0.05,
+        help="seconds the simulated valve waits for vacuum to build on each command",
+    )
     p.add_argument(
         "--camera-hz",
         type=float,

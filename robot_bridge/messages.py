@@ -17,7 +17,7 @@ import json
 import re
 import time
 import uuid
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar, Literal
 
 from robot_bridge.errors import MessageError
@@ -88,6 +88,15 @@ MAX_DEPTH = 32
 _STRUCTURAL = re.compile(r'[\[\]{}"\\]')
 
 
+def _plain(value: Any) -> Any:
+    """``value`` with its lists, tuples and dicts copied (tuples as lists, as JSON has them)."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
 def new_id() -> str:
     return uuid.uuid4().hex
 
@@ -99,7 +108,9 @@ class Message:
     TYPE: ClassVar[str] = ""
 
     def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
+        # A fresh copy of the lists and dicts (the caller may change it), built by hand:
+        # ``dataclasses.asdict`` deep-copies every leaf, 0.1 ms a message on the command path.
+        d = {f.name: _plain(getattr(self, f.name)) for f in fields(self)}
         return {"v": PROTOCOL_VERSION, "type": self.TYPE, **d}
 
     def to_json(self) -> str:

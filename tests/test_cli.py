@@ -83,3 +83,15 @@ def test_a_reader_that_stops_early_ends_the_output_quietly(tmp_path: Path) -> No
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=120) == 141, err
     assert err == ""
+
+
+@pytest.mark.parametrize("settle", ["-1", "nan", "11"])
+def test_sim_cell_refuses_a_bad_valve_settle_time(
+    settle: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from console.cli import main as multicup
+
+    # Checked before any router or controller starts: nothing listens, nothing to clean up.
+    assert multicup(["sim-cell", "--valve-settle", settle]) == 2
+    err = capsys.readouterr().err
+    assert "--valve-settle" in err and "[0, 10]" in err and "Traceback" not in err
