@@ -55,6 +55,7 @@ import numpy as np
 from planner.clustering import Clusters
 from planner.config import PlannerConfig
 from planner.contact_check import REFINE_PASSES, ContactResult, check_contacts, merge
+from planner.contact_cylinder import cylinder_hits
 from planner.contact_order import (
     CHUNK_FACTOR,
     INTERLEAVE_ROWS,
@@ -68,7 +69,6 @@ from planner.contact_surface import (
     ContactParams,
     ContactView,
     DiscFit,
-    cylinder_hits,
     disc_pattern,
     fit_discs,
     observe,

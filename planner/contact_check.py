@@ -8,11 +8,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.contact_cylinder import MIN_CYLINDER_HITS, cylinder_hits
 from planner.contact_surface import (
     CYLINDER,
     DEFORMS,
     EDGE,
-    MIN_CYLINDER_HITS,
     MIN_FOREIGN,
     MIN_INLIERS,
     OFF_OBJECTS,
@@ -25,7 +25,6 @@ from planner.contact_surface import (
     ContactParams,
     ContactView,
     DiscFit,
-    cylinder_hits,
     fit_discs,
 )
 from planner.seal_math import deformation_factor, fit_factor

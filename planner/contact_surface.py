@@ -37,21 +37,13 @@ MIN_INLIERS = 8
 MIN_FOREIGN = 2
 """Samples of another cluster on the plane that make a disc span two objects (one may be a
 mislabelled pixel at a cluster's border)."""
-CYLINDER_STEP = 0.015
-"""Metres between the sampled levels of a cylinder, so that at tilts up to 60 degrees the
-projections of neighbouring levels overlap in the image."""
-MIN_CYLINDER_HITS = 2
-"""Observed points inside a cylinder (or samples of it hidden from the camera) that fail it (a
-single one may be a flying pixel)."""
-HIDDEN_MARGIN = 0.006
-"""Metres a cylinder sample must lie behind the observed surface on its line of sight to count
-as hidden (depth noise and the judge's 5 mm clearance)."""
-HIDDEN_MIN_SHARE = 0.05
-"""Least share of a cylinder's samples hidden for them to count: an occluder hides many, a few
-flying pixels in front of it (1 pixel in 60 in the planner fuzzer's spiky scenes) only some."""
 FIRST_BAND_TILT_DEG = 30.0
 """The first plane fit takes samples within r tan(30 deg) + lip_tolerance of the median height:
 the lattice approach may be up to normal_tol (15 deg) plus image-normal noise off the surface."""
+
+
+LIP_ANGLES = np.linspace(0.0, 2 * math.pi, 36, endpoint=False)
+"""Rim angles at which the lip model is evaluated (the seal judge's 36 rim points)."""
 
 
 @dataclass(frozen=True)
@@ -237,7 +229,53 @@ def fit_discs(
 ) -> DiscFit:
     """The observed surface under M cups: ``centers`` (M, 3) metres, ``rotations`` (M, 3, 3)
     (columns 0 and 1 span the disc, column 2 is the approach). ``curvature``: also fit the
-    quadratic for the lip deformation (else ``deformation``, ``curved``, ``lip_rms`` are 0)."""
+    quadratic for the lip deformation (else ``deformation``, ``curved``, ``lip_rms`` are 0).
+
+    Per disc: the samples of :func:`disc_pattern` looked up in the depth image; a height-field
+    plane fitted to those near the inner samples' median height, refitted on the samples
+    within 1.5 and then 1 lip tolerance of it (the inliers); the majority label of the inliers,
+    the lip sectors covered by its inliers, and the quadratic lip model. Compiled
+    (planner/compiled_contact.py); :func:`fit_discs_numpy` is the same in numpy."""
+    from planner.compiled_contact import disc_fits
+
+    r, sectors = params.cup_radius, params.sectors
+    xy, ring = disc_pattern(sectors)
+    out = disc_fits(
+        np.ascontiguousarray(centers, np.float64),
+        np.ascontiguousarray(rotations, np.float64),
+        view.depth,
+        view.labels,
+        np.asarray(view.K, np.float64),
+        xy,
+        ring,
+        float(r),
+        float(params.lip_tolerance),
+        r * math.tan(math.radians(FIRST_BAND_TILT_DEG)) + params.lip_tolerance,
+        len(xy) - LIP_RINGS * sectors,
+        bool(curvature),
+        _rim_basis(),
+        MIN_INLIERS,
+    )
+    return DiscFit(*out)
+
+
+@lru_cache(maxsize=1)
+def _rim_basis() -> np.ndarray:
+    """(36, 6) terms of the lip quadratic at :data:`LIP_ANGLES`: 0, cos, sin, cos^2, cos sin,
+    sin^2 (the constant term cancels in rim minus centre)."""
+    cs, sn = np.cos(LIP_ANGLES), np.sin(LIP_ANGLES)
+    return np.stack([np.zeros_like(cs), cs, sn, cs * cs, cs * sn, sn * sn], axis=1)
+
+
+def fit_discs_numpy(
+    centers: np.ndarray,
+    rotations: np.ndarray,
+    view: ContactView,
+    params: ContactParams,
+    curvature: bool = True,
+) -> DiscFit:
+    """:func:`fit_discs` in numpy: the readable statement of the arithmetic, against which the
+    compiled kernel is tested (planner/compiled_contact.py)."""
     r, tol, sectors = params.cup_radius, params.lip_tolerance, params.sectors
     xy, ring = disc_pattern(sectors)
     q = centers[:, None, :] + np.matmul(r * xy, rotations[:, :, :2].transpose(0, 2, 1))
@@ -287,9 +325,6 @@ def fit_discs(
     )
 
 
-LIP_ANGLES = np.linspace(0.0, 2 * math.pi, 36, endpoint=False)
-
-
 def _lip_deformation(
     x: np.ndarray, y: np.ndarray, z: np.ndarray, use: np.ndarray, r: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -314,9 +349,8 @@ def _lip_deformation(
     cnt = np.count_nonzero(use, axis=1)
     res = np.where(use, z - np.matmul(basis, c[..., None])[..., 0], 0.0)
     var = (res**2).sum(axis=1) / np.maximum(cnt - 6, 1)
-    cs, sn = np.cos(LIP_ANGLES), np.sin(LIP_ANGLES)
-    # Rim height minus centre height: v(theta) . c, v = (0, cos, sin, cos^2, cos sin, sin^2).
-    v = np.stack([np.zeros_like(cs), cs, sn, cs * cs, cs * sn, sn * sn], axis=1)
+    # Rim height minus centre height: v(theta) . c.
+    v = _rim_basis()
     out = []
     # The whole rim height, then its curved part alone (what no turn of the approach removes).
     for vv in (v, v * np.array([0, 0, 0, 1, 1, 1])):
@@ -332,57 +366,3 @@ def _lip_deformation(
         np.where(ok, out[1], np.inf),
         np.where(ok, saddle / math.sqrt(2.0), np.inf),
     )
-
-
-def cylinder_hits(
-    base: np.ndarray,
-    rotations: np.ndarray,
-    floor: np.ndarray,
-    view: ContactView,
-    params: ContactParams,
-) -> np.ndarray:
-    """Observed points inside each cup's clearance cylinder plus the cylinder's samples hidden
-    behind an observed surface (when at least :data:`HIDDEN_MIN_SHARE` of them are), (M,) int.
-
-    ``base``: (M, 3) metres, the contact surface under each cup centre; ``rotations``: (M, 3, 3)
-    (column 2 the approach); ``floor``: (M,) metres, points this far above the base or less
-    belong to the contact surface itself. The cylinder has radius r + margin and reaches
-    ``cylinder_height`` up along -approach. Its image footprint is sampled by disc patterns at
-    levels every :data:`CYLINDER_STEP` (both divided by ``cylinder_detail``); each sample's pixel
-    is tested exactly.
-    """
-    rc = params.cup_radius + params.cylinder_margin
-    height = params.cylinder_height
-    k = params.cylinder_detail
-    n_lev = max(2, math.ceil(k * height / CYLINDER_STEP) + 1)
-    xy = _cylinder_pattern(k * params.sectors, n_lev) * np.array([rc, rc, height])
-    q = base[:, None, :] + np.matmul(xy * np.array([1, 1, -1]), rotations.transpose(0, 2, 1))
-    p, _ = observe(q, view)
-    loc = np.matmul(p - base[:, None, :], rotations)
-    up = -loc[..., 2]
-    with np.errstate(invalid="ignore"):
-        inside = (
-            (up > floor[:, None]) & (up < height) & (loc[..., 0] ** 2 + loc[..., 1] ** 2 < rc * rc)
-        )
-        # A sample the camera cannot see (a surface stands in front of it on its line of
-        # sight) may be inside a solid: a cylinder tilted under a taller neighbour's top, or
-        # through a wall seen from its inner side, shows no point inside itself.
-        hidden = (xy[None, :, 2] > floor[:, None]) & (q[..., 2] > p[..., 2] + HIDDEN_MARGIN)
-    n_hidden = np.count_nonzero(hidden, axis=1)
-    # A flying pixel in front hides a sample or two; a real occluder hides a share of them.
-    n_hidden = np.where(n_hidden >= HIDDEN_MIN_SHARE * xy.shape[0], n_hidden, 0)
-    return np.count_nonzero(inside, axis=1) + n_hidden
-
-
-@lru_cache(maxsize=8)
-def _cylinder_pattern(sectors: int, levels: int) -> np.ndarray:
-    """(Q, 3) samples of a unit cylinder: (x, y) in radii, z the level in heights, [0, 1]. The
-    rim gets a sample per lip sector (a neighbour may reach in by a sliver), the middle ring
-    half as many."""
-    rings = [np.zeros((1, 2))]
-    for rho, k in ((0.5, max(4, sectors // 2)), (1.0, sectors)):
-        ang = 2 * math.pi * np.arange(k) / k
-        rings.append(rho * np.stack([np.cos(ang), np.sin(ang)], 1))
-    disc = np.concatenate(rings)
-    lev = np.linspace(0.0, 1.0, levels)
-    return np.concatenate([np.column_stack([disc, np.full(len(disc), h)]) for h in lev])
