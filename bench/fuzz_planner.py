@@ -35,6 +35,8 @@ from typing import Any
 
 import numpy as np
 
+from planner.scenes.sensor_faults import DEPTH_FAULTS, with_fault
+
 OUTCOMES = ("ok", "project_error", "crash", "hang", "wrong")
 
 MAX_CUP_OFFSET_M = 0.003
@@ -101,29 +103,10 @@ def _clean_depth(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
 def _depth(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
     """A clean depth image, then one of the sensor's (or the caller's) sins."""
     d = _clean_depth(rng, h, w)
-    sins = rng.choice(
-        ["none", "spikes", "nan", "inf", "zeros", "negative", "huge", "mm", "flat"],
-        p=[0.35, 0.3, 0.03, 0.02, 0.12, 0.03, 0.02, 0.01, 0.12],
-    )
-    n = max(1, int(rng.integers(1, max(2, d.size // 20))))
-    idx = rng.integers(0, d.size, n)
-    flat = d.reshape(-1)
-    if sins == "spikes":
-        flat[idx] = rng.choice([rng.uniform(20, 100), rng.uniform(1e-4, 0.05)], n)
-    elif sins == "nan":
-        flat[idx] = np.nan
-    elif sins == "inf":
-        flat[idx] = np.inf
-    elif sins == "zeros":
-        flat[idx] = 0.0
-    elif sins == "negative":
-        flat[idx] = -rng.uniform(0, 1, n)
-    elif sins == "huge":
-        flat[idx] = 1e30
-    elif sins == "mm":
-        d *= 1000
-    elif sins == "flat":
-        d[:] = d.flat[0]
+    # Weights in the order of DEPTH_FAULTS: none, spikes, nan, inf, zeros, negative, huge, mm,
+    # flat.
+    sins = rng.choice(DEPTH_FAULTS, p=[0.35, 0.3, 0.03, 0.02, 0.12, 0.03, 0.02, 0.01, 0.12])
+    d = with_fault(d, str(sins), rng, max(1, int(rng.integers(1, max(2, d.size // 20)))))
     return np.maximum(d, 0.0) if sins in ("none", "spikes", "zeros", "flat") else d
 
 

@@ -60,9 +60,13 @@ class Tally:
     sent: int = 0
     answered: int = 0
     unanswered: int = 0
+    """No reply, an error reply, an undecodable reply, or more than one."""
     wrongly_accepted: int = 0
+    """Hostile messages answered other than ok false, rejected, or executed."""
     duplicate_executions: int = 0
+    """Executions of a command id beyond its first (replays included)."""
     unmarked_replays: int = 0
+    """Replays answered without ``duplicate`` true."""
     by_kind: Counter[str] = field(default_factory=Counter)
     examples: list[str] = field(default_factory=list)
 

@@ -74,28 +74,13 @@ def circle_segments(
 
 
 def unit_box() -> tuple[np.ndarray, np.ndarray]:
-    """A unit cube around the origin: (8, 3) float32 vertices, (12, 3) uint32 faces."""
-    v = np.array(
-        [[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)], np.float32
-    )
-    f = np.array(
-        [
-            [0, 1, 3],
-            [0, 3, 2],
-            [4, 6, 7],
-            [4, 7, 5],
-            [0, 4, 5],
-            [0, 5, 1],
-            [2, 3, 7],
-            [2, 7, 6],
-            [0, 2, 6],
-            [0, 6, 4],
-            [1, 5, 7],
-            [1, 7, 3],
-        ],
-        np.uint32,
-    )
-    return v, f
+    """A unit cube around the origin: (8, 3) float32 vertices, (12, 3) uint32 faces (wound
+    outwards), Open3D's box moved to the origin."""
+    import open3d as o3d
+
+    box = o3d.geometry.TriangleMesh.create_box(1.0, 1.0, 1.0)
+    v = (np.asarray(box.vertices) - 0.5).astype(np.float32)
+    return v, np.asarray(box.triangles).astype(np.uint32)
 
 
 def icosphere() -> tuple[np.ndarray, np.ndarray]:

@@ -246,14 +246,9 @@ def cmd_train(args: Any) -> int:
     the checkpoint beside ``--out`` when one is there)."""
     if args.generate:
         generate_training_bins(args.bins, args.generate, seed=args.data_seed)
-    cfg = TrainConfig(
-        steps=args.steps,
-        batch=args.batch,
-        crop=args.crop,
-        lr=args.lr,
-        seed=args.seed,
-        tilted_views=args.tilted_views,
-    )
+    # The flags of the same names; the rest of TrainConfig keeps its defaults.
+    flags = ("steps", "batch", "crop", "lr", "seed", "tilted_views")
+    cfg = TrainConfig(**{name: getattr(args, name) for name in flags})
     r = train(args.bins, args.out, cfg, threads=args.threads)
     resumed = f", resumed at step {r.resumed_from}" if r.resumed_from else ""
     print(

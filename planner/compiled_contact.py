@@ -1,5 +1,5 @@
 """Compiled disc fits of the contact stage (numba): planner/contact_surface.py
-``fit_discs_numpy`` one disc at a time, instead of some sixty (M, S) array temporaries per
+``fit_discs`` one disc at a time, instead of some sixty (M, S) array temporaries per
 pass. On the real scene with two cups the stage fits 64 to 128 discs of 81 samples per pass;
 there numpy spent 4 ms a plan on call overhead, most of the stage's budget of 5 ms.
 
@@ -199,19 +199,10 @@ def disc_fits(
     curvature: bool,
     rim_basis: np.ndarray,
     min_inliers: int,
-) -> tuple[
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-]:
-    """The fields of :class:`planner.contact_surface.DiscFit` for M discs.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The fields of :class:`planner.contact_surface.DiscFit` for M discs, stacked by type:
+    (2, M, 3) point and normal; (5, M) roughness, coverage, deformation, curved and lip_rms;
+    (3, M) int64 label, foreign and inliers.
 
     ``centers``: (M, 3) metres, camera frame; ``rotations``: (M, 3, 3) (columns 0, 1 span the
     disc, 2 the approach); ``depth``, ``labels``: (H, W) the view; ``xy``: (S, 2) the disc
@@ -220,23 +211,15 @@ def disc_fits(
     lip rings; ``rim_basis``: see :func:`_lip`."""
     m, n_s = centers.shape[0], xy.shape[0]
     h, w = depth.shape
-    point = np.zeros((m, 3))
-    normal = np.zeros((m, 3))
-    rough = np.zeros(m)
-    coverage = np.zeros(m)
-    label = np.zeros(m, np.int64)
-    foreign = np.zeros(m, np.int64)
-    inliers = np.zeros(m, np.int64)
-    deformation = np.zeros(m)
-    curved = np.zeros(m)
-    lip_rms = np.zeros(m)
-    x = np.empty(n_s)
-    y = np.empty(n_s)
-    z = np.empty(n_s)
+    vec = np.zeros((2, m, 3))
+    real = np.zeros((5, m))
+    count = np.zeros((3, m), np.int64)
+    # One disc's samples: cup-frame x, y, z, and the inner heights for the median.
+    xyz = np.empty((4, n_s))
+    x, y, z, vals = xyz[0], xyz[1], xyz[2], xyz[3]
     lab = np.zeros(n_s, np.int64)
-    seen = np.zeros(n_s, np.bool_)
-    use = np.zeros(n_s, np.bool_)
-    vals = np.empty(n_s)
+    flags = np.zeros((2, n_s), np.bool_)
+    seen, use = flags[0], flags[1]
     p = np.empty(3)
     work = np.empty((3, 4))
     for d in range(m):
@@ -300,14 +283,14 @@ def disc_fits(
                     ss += dist * dist
             if k == 0:
                 al, be, ga = _plane(x, y, z, use, work)
-                rough[d] = math.sqrt(ss / max(cnt, 1))
-        inliers[d] = cnt
+                real[0, d] = math.sqrt(ss / max(cnt, 1))
+        count[2, d] = cnt
         scale = 1.0 / math.sqrt(1.0 + al * al + be * be)
         if cnt >= 3:
             for i in range(3):
-                normal[d, i] = (al * rot[i, 0] + be * rot[i, 1] - rot[i, 2]) * scale
+                vec[1, d, i] = (al * rot[i, 0] + be * rot[i, 1] - rot[i, 2]) * scale
         best = _majority(lab, use)
-        label[d] = best
+        count[0, d] = best
         n_lip, n_foreign = 0, 0
         for s in range(n_s):
             other = lab[s] > 0 and lab[s] != best
@@ -315,13 +298,13 @@ def disc_fits(
                 n_foreign += 1
             if s >= lip_from and use[s] and not other:
                 n_lip += 1
-        foreign[d] = n_foreign
-        coverage[d] = n_lip / (n_s - lip_from)
+        count[1, d] = n_foreign
+        real[1, d] = n_lip / (n_s - lip_from)
         for i in range(3):
-            point[d, i] = centers[d, i] + ga * rot[i, 2]
+            vec[0, d, i] = centers[d, i] + ga * rot[i, 2]
         if curvature:
             for s in range(n_s):
                 x[s] /= r
                 y[s] /= r
-            deformation[d], curved[d], lip_rms[d] = _lip(x, y, z, use, rim_basis, min_inliers)
-    return point, normal, rough, coverage, label, foreign, inliers, deformation, curved, lip_rms
+            real[2, d], real[3, d], real[4, d] = _lip(x, y, z, use, rim_basis, min_inliers)
+    return vec, real, count

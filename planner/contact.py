@@ -158,17 +158,15 @@ def check_goals(
 def params_from(config: PlannerConfig, gripper: Gripper, min_cups: int) -> ContactParams:
     """The stage's thresholds from the planner config and the gripper (its stroke, or the
     8 mm of a typical 20 mm bellows cup for a gripper that names none)."""
+    # The config names the lip thresholds contact_<name>, the cylinder's cylinder_<name>.
+    lip = ("sectors", "min_coverage", "max_tilt_deg", "max_roughness", "min_seal")
     return ContactParams(
         cup_radius=gripper.cup_radius,
         stroke=float(getattr(gripper, "stroke", 0.008)),
-        sectors=config.contact_sectors,
-        min_coverage=config.contact_min_coverage,
-        max_tilt_deg=config.contact_max_tilt_deg,
-        max_roughness=config.contact_max_roughness,
-        min_seal=config.contact_min_seal,
         cylinder_height=config.cylinder_height,
         cylinder_margin=config.cylinder_margin,
         min_cups=min_cups,
+        **{name: getattr(config, f"contact_{name}") for name in lip},
     )
 
 

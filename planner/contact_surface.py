@@ -226,6 +226,7 @@ def fit_discs(
     view: ContactView,
     params: ContactParams,
     curvature: bool = True,
+    compiled: bool = True,
 ) -> DiscFit:
     """The observed surface under M cups: ``centers`` (M, 3) metres, ``rotations`` (M, 3, 3)
     (columns 0 and 1 span the disc, column 2 is the approach). ``curvature``: also fit the
@@ -234,13 +235,16 @@ def fit_discs(
     Per disc: the samples of :func:`disc_pattern` looked up in the depth image; a height-field
     plane fitted to those near the inner samples' median height, refitted on the samples
     within 1.5 and then 1 lip tolerance of it (the inliers); the majority label of the inliers,
-    the lip sectors covered by its inliers, and the quadratic lip model. Compiled
-    (planner/compiled_contact.py); :func:`fit_discs_numpy` is the same in numpy."""
+    the lip sectors covered by its inliers, and the quadratic lip model. ``compiled``: one
+    compiled loop per disc (planner/compiled_contact.py), else the same arithmetic in numpy,
+    the readable statement of it that the compiled loop is tested against."""
+    if not compiled:
+        return _fit_discs_numpy(centers, rotations, view, params, curvature)
     from planner.compiled_contact import disc_fits
 
     r, sectors = params.cup_radius, params.sectors
     xy, ring = disc_pattern(sectors)
-    out = disc_fits(
+    vec, real, count = disc_fits(
         np.ascontiguousarray(centers, np.float64),
         np.ascontiguousarray(rotations, np.float64),
         view.depth,
@@ -256,7 +260,8 @@ def fit_discs(
         _rim_basis(),
         MIN_INLIERS,
     )
-    return DiscFit(*out)
+    label, foreign, inliers = count
+    return DiscFit(vec[0], vec[1], real[0], real[1], label, foreign, inliers, *real[2:])
 
 
 @lru_cache(maxsize=1)
@@ -267,15 +272,13 @@ def _rim_basis() -> np.ndarray:
     return np.stack([np.zeros_like(cs), cs, sn, cs * cs, cs * sn, sn * sn], axis=1)
 
 
-def fit_discs_numpy(
+def _fit_discs_numpy(
     centers: np.ndarray,
     rotations: np.ndarray,
     view: ContactView,
     params: ContactParams,
-    curvature: bool = True,
+    curvature: bool,
 ) -> DiscFit:
-    """:func:`fit_discs` in numpy: the readable statement of the arithmetic, against which the
-    compiled kernel is tested (planner/compiled_contact.py)."""
     r, tol, sectors = params.cup_radius, params.lip_tolerance, params.sectors
     xy, ring = disc_pattern(sectors)
     q = centers[:, None, :] + np.matmul(r * xy, rotations[:, :, :2].transpose(0, 2, 1))

@@ -266,12 +266,19 @@ def write_tables(
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for label, rows in cups.items():
         if rows:
-            axes[0].hist([c.position_error_mm for c in rows], bins=30, alpha=0.5, label=label)
-            axes[1].hist([c.orientation_error_deg for c in rows], bins=30, alpha=0.5, label=label)
+            # Cumulative shares, not histograms: six tables (three sets, two grippers) of a
+            # few dozen cups each stay readable side by side.
+            for ax, vals in (
+                (axes[0], [c.position_error_mm for c in rows]),
+                (axes[1], [c.orientation_error_deg for c in rows]),
+            ):
+                x = np.sort(np.asarray(vals, dtype=np.float64))
+                ax.step(x, np.arange(1, x.size + 1) / x.size, where="post", label=label)
     axes[0].set_xlabel("cup centre to true surface (mm)")
     axes[1].set_xlabel("approach vs true normal (deg)")
     for a in axes:
-        a.set_ylabel("active cups")
+        a.set_ylabel("share of active cups at or under")
+        a.grid(alpha=0.3)
         a.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "errors.png", dpi=110)

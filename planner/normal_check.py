@@ -13,6 +13,28 @@ from planner.engines import Candidates
 
 
 @dataclass(frozen=True)
+class NormalRule:
+    """What the normal check asks of each active cup.
+
+    Attributes:
+        contact_tol: metres, an affordable point within this of the cup centre is its contact.
+        normal_tol_deg: largest angle between the contact's reversed normal and the approach.
+        min_cups: fewest passing cups a candidate keeps (``relax`` mode).
+        relax: switch failing cups off while ``min_cups`` remain (else any failure drops it).
+    """
+
+    contact_tol: float
+    normal_tol_deg: float
+    min_cups: int
+    relax: bool
+
+    @property
+    def cos_tol(self) -> float:
+        """cos(normal_tol), a hair low so that a normal exactly at the tolerance passes."""
+        return math.cos(math.radians(self.normal_tol_deg)) - 1e-12
+
+
+@dataclass(frozen=True)
 class CheckedCandidates:
     """Candidates that passed the normal check.
 
@@ -57,13 +79,11 @@ def check_normals(
     approach: np.ndarray,
     tree: cKDTree,
     normals: np.ndarray,
-    contact_tol: float,
-    normal_tol_deg: float,
-    min_cups: int,
-    relax: bool,
+    rule: NormalRule,
 ) -> CheckedCandidates:
     """``centers``: (C, n, 3) cup centres; ``approach``: (C, 3) unit approach axes;
     ``normals``: (N, 3) normals of the tree's points (towards the camera)."""
+    contact_tol, min_cups, relax = rule.contact_tol, rule.min_cups, rule.relax
     n_cups = centers.shape[1]
     active = ((cands.mask[:, None] >> np.arange(n_cups)) & 1).astype(bool)
     contact = np.full(active.shape, -1, dtype=np.int64)
@@ -71,7 +91,7 @@ def check_normals(
     alive = np.ones(cands.count, dtype=bool)
     checked = np.zeros(active.shape, dtype=bool)
     no_contact = np.zeros(cands.count, dtype=bool)
-    cos_tol = math.cos(math.radians(normal_tol_deg)) - 1e-12
+    cos_tol = rule.cos_tol
     # Cup by cup, querying only candidates still alive: in "remove" mode most candidates die
     # at their first cup, which halves the nearest-neighbour queries for two cups.
     for i in range(n_cups):
@@ -98,7 +118,7 @@ def check_normals(
             dead = rows[~good]
         no_contact[rows[~touching]] = True
         alive[dead] = False
-    return _verdicts(cands, contact, ok_cups, checked, alive, no_contact, min_cups, relax)
+    return _verdicts(cands, contact, ok_cups, checked, alive, no_contact, rule)
 
 
 def _verdicts(
@@ -108,12 +128,12 @@ def _verdicts(
     checked: np.ndarray,
     alive: np.ndarray,
     no_contact: np.ndarray,
-    min_cups: int,
-    relax: bool,
+    rule: NormalRule,
 ) -> CheckedCandidates:
     """The check's result from its per-cup findings: (C, n) contact, ok and checked cups (only
     active ones are checked), (C,) alive (not dropped on the way) and no_contact (a checked cup
     touched nothing)."""
+    min_cups, relax = rule.min_cups, rule.relax
     n_cups = contact.shape[1]
     # Cups checked and found wanting; unchecked cups of a dropped candidate are not blamed.
     failed = checked & ~ok_cups
@@ -216,17 +236,13 @@ def check_normals_binned(
     cup_positions: np.ndarray,
     bins: PointBins,
     normals: np.ndarray,
-    contact_tol: float,
-    normal_tol_deg: float,
-    min_cups: int,
-    relax: bool,
+    rule: NormalRule,
 ) -> CheckedCandidates:
     """:func:`check_normals` by the compiled kernel over the binned points (:func:`bin_points`),
     the same answers (planner/compiled.py). ``rotations``: (K, 3, 3) of the orientations the
     candidates index; ``tcp``: (C, 3) metres; ``normals``: (N, 3) in the points' own order."""
     from planner.compiled import nearest_checks
 
-    cos_tol = math.cos(math.radians(normal_tol_deg)) - 1e-12
     contact, ok, checked, alive, no_contact = nearest_checks(
         cands.orientation,
         np.ascontiguousarray(tcp, dtype=np.float64),
@@ -240,9 +256,9 @@ def check_normals_binned(
         bins.lo,
         bins.dims,
         bins.cell,
-        contact_tol,
-        cos_tol,
-        min_cups,
-        relax,
+        rule.contact_tol,
+        rule.cos_tol,
+        rule.min_cups,
+        rule.relax,
     )
-    return _verdicts(cands, contact, ok, checked, alive, no_contact, min_cups, relax)
+    return _verdicts(cands, contact, ok, checked, alive, no_contact, rule)

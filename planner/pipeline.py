@@ -21,6 +21,7 @@ from planner.gripper import Gripper
 from planner.kernels import check_encodable, half_size, kernel_offsets
 from planner.normal_check import (
     CheckedCandidates,
+    NormalRule,
     bin_points,
     check_normals,
     check_normals_binned,
@@ -225,6 +226,7 @@ def _normal_stage(
     # which answers the same.
     bins = bin_points(pts.points, cfg.contact_tolerance)
     tree = cKDTree(pts.points) if bins is None else None
+    rule = NormalRule(cfg.contact_tolerance, cfg.normal_tol_deg, cfg.min_cups, relax)
     parts = []
     for c0 in range(0, cands.count, chunk):
         part = cands.take(slice(c0, c0 + chunk))
@@ -237,10 +239,7 @@ def _normal_stage(
                 ctx.gripper.cup_positions,
                 bins,
                 pts.normals,
-                cfg.contact_tolerance,
-                cfg.normal_tol_deg,
-                cfg.min_cups,
-                relax,
+                rule,
             )
         else:
             assert tree is not None
@@ -252,10 +251,7 @@ def _normal_stage(
                 rot[:, :, 2],
                 tree,
                 pts.normals,
-                cfg.contact_tolerance,
-                cfg.normal_tol_deg,
-                cfg.min_cups,
-                relax,
+                rule,
             )
         parts.append(found)
     checked = merge_checked(parts, n_cups)

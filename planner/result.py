@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Any, Literal
 
@@ -68,21 +68,12 @@ class Grasp:
     def transformed(self, T: np.ndarray, frame: str = "world") -> Grasp:
         """The same grasp under the rigid (4, 4) transform ``T`` (e.g. camera-to-world)."""
         r, p = T[:3, :3], T[:3, 3]
-        return Grasp(
+        return replace(
+            self,
             position=r @ self.position + p,
             rotation=r @ self.rotation,
             cup_centers=self.cup_centers @ r.T + p,
-            active=self.active,
-            valve_channels=self.valve_channels,
-            n_objects=self.n_objects,
-            score=self.score,
-            scores=self.scores,
-            kind=self.kind,
-            approach_error_deg=self.approach_error_deg,
-            angles_deg=self.angles_deg,
             frame=frame,
-            gripper_name=self.gripper_name,
-            gripper_digest=self.gripper_digest,
         )
 
     def to_dict(self) -> dict[str, Any]:

@@ -11,7 +11,7 @@ import numpy as np
 
 from robot_bridge.cell_config import CellConfig
 from robot_bridge.controller import Faults
-from robot_bridge.messages import Ack, ArmCommand, ArmState, EStop, decode
+from robot_bridge.messages import Ack, ArmCommand, ArmState, EStop
 from robot_bridge.reachability import Reachability
 from robot_bridge.sim_controller import STATE_HZ_IDLE, STATE_HZ_MOVING, SimController
 
@@ -31,11 +31,7 @@ class SimArm(SimController):
         self.who, self.state_key = "arm", self.keys.arm_state
         self._start(self.keys.arm_cmd, ArmCommand, self._execute, urgent=self._urgent)
 
-    def _on_estop(self, sample: Any) -> None:
-        try:
-            e = decode(sample.payload.to_bytes(), EStop)
-        except Exception:
-            return
+    def _on_estop(self, e: EStop) -> None:
         with self._lock:
             self.estopped = e.active
             if e.active:

@@ -8,14 +8,16 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeVar
 
 from robot_bridge.cell_config import CellConfig
 from robot_bridge.controller import CommandServer, Faults
 from robot_bridge.keys import Keys
-from robot_bridge.messages import Ack, Message
+from robot_bridge.messages import Ack, EStop, Message, decode
 from robot_bridge.reachability import Reachability
 from robot_bridge.zenoh_session import open_session
+
+M = TypeVar("M", bound=Message)
 
 STATE_HZ_MOVING = 50.0
 STATE_HZ_IDLE = 5.0
@@ -52,7 +54,7 @@ class SimController:
         self.subs = [
             self.session.declare_subscriber(k, cb)
             for k, cb in {
-                Keys(cell.name).estop: self._on_estop,
+                Keys(cell.name).estop: self.decoded(EStop, self._on_estop),
                 **(extra_subscriptions or {}),
             }.items()
         ]
@@ -87,7 +89,21 @@ class SimController:
         """What this controller does alone when the bridge disappears."""
         raise NotImplementedError
 
-    def _on_estop(self, sample: Any) -> None:
+    @staticmethod
+    def decoded(kind: type[M], handler: Callable[[M], None]) -> Callable[[Any], None]:
+        """A subscriber callback that hands ``handler`` each sample decoded as ``kind``; a
+        malformed sample is dropped (a publication has nobody to answer)."""
+
+        def on_sample(sample: Any) -> None:
+            try:
+                msg = decode(sample.payload.to_bytes(), kind)
+            except Exception:
+                return
+            handler(msg)
+
+        return on_sample
+
+    def _on_estop(self, e: EStop) -> None:
         raise NotImplementedError
 
     def state_json(self) -> str:

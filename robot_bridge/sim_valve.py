@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 from planner.scene import Scene
 from robot_bridge.cell_config import CellConfig
 from robot_bridge.controller import Faults
-from robot_bridge.messages import Ack, ArmState, ValveCommand, ValveState, decode
+from robot_bridge.messages import Ack, ArmState, EStop, ValveCommand, ValveState
 from robot_bridge.reachability import Reachability
 from robot_bridge.sim_controller import SimController
 from robot_bridge.transforms import inverse
@@ -60,7 +60,7 @@ class SimValve(SimController):
             self.keys.valve_cmd,
             ValveCommand,
             self._execute,
-            {self.keys.arm_state: self._on_arm},
+            {self.keys.arm_state: self.decoded(ArmState, self._on_arm)},
             limits={"n_cups": self.n},
         )
 
@@ -82,15 +82,11 @@ class SimValve(SimController):
         self.point_obj = ids[rows, cols]
         self.tree = cKDTree(pts) if len(pts) else None
 
-    def _on_arm(self, sample: Any) -> None:
-        try:
-            s = decode(sample.payload.to_bytes(), ArmState)
-        except Exception:
-            return
+    def _on_arm(self, s: ArmState) -> None:
         with self._lock:
             self.q = np.asarray(s.q)
 
-    def _on_estop(self, sample: Any) -> None:
+    def _on_estop(self, e: EStop) -> None:
         # An e-stop freezes the valves as they are: dropping a held part is not safe.
         pass
 

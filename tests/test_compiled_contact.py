@@ -10,7 +10,6 @@ import pytest
 from planner import Gripper, PlannerConfig, Scene, plan
 from planner.clustering import cluster_points
 from planner.contact import ContactParams, ContactView, DiscFit, fit_discs
-from planner.contact_surface import fit_discs_numpy
 from planner.orientations import rotation
 from planner.points import affordable_points
 
@@ -50,7 +49,7 @@ def test_compiled_fit_matches_numpy_on_the_real_scenes_grasps(
     params = ContactParams(cup_radius=gripper.cup_radius)
     for curvature in (False, True):
         got = fit_discs(centers, rots, view, params, curvature)
-        assert_same(got, fit_discs_numpy(centers, rots, view, params, curvature))
+        assert_same(got, fit_discs(centers, rots, view, params, curvature, compiled=False))
     # Not a vacuous comparison: the discs show surfaces, edges and several objects.
     assert got.inliers.max() > 60 and (got.coverage < 0.95).any()
     assert np.unique(got.label[got.label > 0]).size >= 2
@@ -86,7 +85,7 @@ def test_compiled_fit_matches_numpy_on_random_discs(real_scene: Scene) -> None:
     )
     params = ContactParams(cup_radius=0.01)
     got = fit_discs(centers, rots, view, params)
-    assert_same(got, fit_discs_numpy(centers, rots, view, params))
+    assert_same(got, fit_discs(centers, rots, view, params, compiled=False))
     # The cases that matter occur: few inliers, partial lips, two labels under one disc.
     assert (got.inliers < 8).any() and ((got.coverage > 0) & (got.coverage < 1)).any()
     assert (got.foreign > 0).any() and np.isinf(got.deformation).any()

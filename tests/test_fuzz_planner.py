@@ -29,6 +29,7 @@ from planner import (
 )
 from planner.io import read_png
 from planner.scene_sources import read_upload
+from planner.scenes.sensor_faults import with_fault
 
 settings.register_profile(
     "planner-fuzz",
@@ -48,23 +49,7 @@ def _depth(seed: int, h: int, w: int, sin: str) -> np.ndarray:
     d = np.full((h, w), 0.7)
     d[h // 4 : 3 * h // 4 + 1, w // 5 : w // 2 + 1] -= 0.05  # one box, the floor beside it
     d += rng.normal(0, 0.0005, d.shape)
-    idx = rng.integers(0, d.size, max(1, d.size // 30))
-    flat = d.reshape(-1)
-    if sin == "spikes":
-        flat[idx] = rng.choice([99.0, 40.0, 1e-4, 0.01], idx.size)
-    elif sin == "nan":
-        flat[idx] = np.nan
-    elif sin == "inf":
-        flat[idx] = np.inf
-    elif sin == "zeros":
-        flat[idx] = 0.0
-    elif sin == "negative":
-        flat[idx] = -0.5
-    elif sin == "huge":
-        flat[idx] = 1e30
-    elif sin == "flat":
-        d[:] = 0.7
-    return d
+    return with_fault(d, sin, rng, max(1, d.size // 30))
 
 
 def assert_sound(result: PlanResult, gripper: Gripper, config: PlannerConfig) -> None:

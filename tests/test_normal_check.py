@@ -4,7 +4,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from planner.engines import Candidates
-from planner.normal_check import check_normals, cup_centers
+from planner.normal_check import NormalRule, check_normals, cup_centers
 
 
 def setup() -> tuple[Candidates, np.ndarray, np.ndarray, cKDTree, np.ndarray]:
@@ -23,7 +23,7 @@ def setup() -> tuple[Candidates, np.ndarray, np.ndarray, cKDTree, np.ndarray]:
 
 def test_remove_mode() -> None:
     cands, centers, approach, tree, normals = setup()
-    out = check_normals(cands, centers, approach, tree, normals, 0.005, 15.0, 2, relax=False)
+    out = check_normals(cands, centers, approach, tree, normals, NormalRule(0.005, 15.0, 2, False))
     assert out.candidates.count == 1 and out.candidates.mask.tolist() == [0b011]
     assert out.dropped_normal == 1 and out.dropped_no_contact == 1
     assert out.contact[0].tolist() == [0, 1, -1]
@@ -31,7 +31,7 @@ def test_remove_mode() -> None:
 
 def test_relax_mode_switches_failing_cups_off() -> None:
     cands, centers, approach, tree, normals = setup()
-    out = check_normals(cands, centers, approach, tree, normals, 0.005, 15.0, 2, relax=True)
+    out = check_normals(cands, centers, approach, tree, normals, NormalRule(0.005, 15.0, 2, True))
     assert out.candidates.mask.tolist() == [0b011, 0b011]
     assert out.relaxed == 1 and out.dropped_no_contact == 1
     assert out.contact[1].tolist() == [0, 1, -1]
@@ -39,7 +39,7 @@ def test_relax_mode_switches_failing_cups_off() -> None:
 
 def test_passed_and_failed_cups_are_reported() -> None:
     cands, centers, approach, tree, normals = setup()
-    out = check_normals(cands, centers, approach, tree, normals, 0.005, 15.0, 2, relax=False)
+    out = check_normals(cands, centers, approach, tree, normals, NormalRule(0.005, 15.0, 2, False))
     assert out.passed.tolist() == [True, False, False]
     # Candidate 1: cup 2 on the tilted point fails the normal; candidate 2: cup 0 has no contact.
     assert out.cup_failed[1].tolist() == [False, False, True]
@@ -61,7 +61,7 @@ def test_a_check_in_chunks_is_the_check_of_the_whole(real_scene) -> None:  # typ
     rot = a.orientations.rotations[cands.orientation]
     centers = cup_centers(rot, a.grid.centers(cands.cell), g.cup_positions)
     for relax in (False, True):
-        args = (tree, a.points.normals, 0.0087, 15.0, 2, relax)
+        args = (tree, a.points.normals, NormalRule(0.0087, 15.0, 2, relax))
         whole = check_normals(cands, centers, rot[:, :, 2], *args)
         cuts = [0, 1, 977, cands.count // 2, cands.count]
         parts = [
@@ -104,13 +104,13 @@ def test_the_compiled_check_answers_as_the_kd_tree_on_the_real_scene(real_scene)
     for relax in (False, True):
         ref = check_normals(
             cands, centers, rots[cands.orientation][:, :, 2], tree, a.points.normals,
-            0.0087, 15.0, 2, relax,
+            NormalRule(0.0087, 15.0, 2, relax),
         )  # fmt: skip
         bins = bin_points(a.points.points, 0.0087)
         assert bins is not None and bins.cell == 0.0087  # the real scene is not a dense cloud
         got = check_normals_binned(
             cands, rots, tcp, g.cup_positions, bins, a.points.normals,
-            0.0087, 15.0, 2, relax,
+            NormalRule(0.0087, 15.0, 2, relax),
         )  # fmt: skip
         assert ref.candidates.count > 100
         _same_check(got, ref)
@@ -141,11 +141,13 @@ def test_the_compiled_check_answers_as_the_kd_tree_on_random_clouds() -> None:
         for tol, deg, relax in ((0.004, 40.0, False), (0.01, 60.0, True), (0.02, 80.0, False)):
             ref = check_normals(
                 cands, centers, rots[cands.orientation][:, :, 2], cKDTree(pts), nrm,
-                tol, deg, 1, relax,
+                NormalRule(tol, deg, 1, relax),
             )  # fmt: skip
             bins = bin_points(pts, tol)
             assert bins is not None
-            got = check_normals_binned(cands, rots, tcp, cups, bins, nrm, tol, deg, 1, relax)
+            got = check_normals_binned(
+                cands, rots, tcp, cups, bins, nrm, NormalRule(tol, deg, 1, relax)
+            )
             _same_check(got, ref)
 
 
@@ -178,8 +180,10 @@ def test_the_compiled_check_on_a_dense_cloud_bins_finer_and_answers_the_same() -
     for relax in (False, True):
         ref = check_normals(
             cands, centers, rots[cands.orientation][:, :, 2], cKDTree(pts), nrm,
-            0.01, 60.0, 1, relax,
+            NormalRule(0.01, 60.0, 1, relax),
         )  # fmt: skip
-        got = check_normals_binned(cands, rots, tcp, cups, bins, nrm, 0.01, 60.0, 1, relax)
+        got = check_normals_binned(
+            cands, rots, tcp, cups, bins, nrm, NormalRule(0.01, 60.0, 1, relax)
+        )
         assert 0 < ref.candidates.count < 500
         _same_check(got, ref)

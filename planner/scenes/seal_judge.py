@@ -66,15 +66,24 @@ class JudgeConfig:
     """Geometry of the judge (metres); the defaults are the module docstring's."""
 
     band_m: float = 0.001
+    """Half-width of the lip band: rays at r - band, r and r + band."""
     bins: int = 72
+    """Angular bins of the ring (5 deg each)."""
     rays_per_bin: int = 2
     interior_pitch_m: float = 0.001
+    """Pitch of the polar grid of rays inside the ring."""
     cylinder_height_m: float = 0.10
+    """Length of the cup's body along -a above the contact; the rays start there."""
     clearance_m: float = 0.005
+    """Height above the contact plane beyond which a foreign surface in the body collides."""
     inside_max_m: float = 0.005
+    """Height above the lip's plane beyond which the object touches the cup's inside."""
     void_depth_m: float = 0.010
+    """Depth below the contact plane within which a bin must meet a surface."""
     stroke_m: float = 0.010
+    """How far from the cup centre along a the contact may lie, either way."""
     threshold: float = SEAL_THRESHOLD
+    """Score at which a cup seals."""
 
 
 @dataclass(frozen=True)
