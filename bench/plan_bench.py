@@ -85,6 +85,8 @@ def main() -> int:
         g = Gripper.load(name)
         res = run(scene, g, cfg, args.runs)
         medians[name] = report(f"sparse  {name}", res, wall(scene, g, cfg, args.runs))
+    if args.dense_runs < 1:  # --dense-runs 0: the sparse engine only
+        return 0
     g = Gripper.load("two_cup")
     dcfg = cfg.with_(engine="dense")
     dres = run(scene, g, dcfg, args.dense_runs)

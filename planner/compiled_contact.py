@@ -308,3 +308,56 @@ def disc_fits(
                 y[s] /= r
             real[2, d], real[3, d], real[4, d] = _lip(x, y, z, use, rim_basis, min_inliers)
     return vec, real, count
+
+
+@njit(cache=True)
+def cylinder_counts(
+    base: np.ndarray,
+    rotations: np.ndarray,
+    floor: np.ndarray,
+    samples: np.ndarray,
+    depth: np.ndarray,
+    K: np.ndarray,
+    rc: float,
+    height: float,
+    hidden_margin: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """planner/contact_cylinder.py ``cylinder_hits`` before its share rule, for M cups: per
+    cup, the observed points inside the cylinder and the samples hidden behind an observed
+    surface, (M,) int64 each. ``samples``: (Q, 3) the cylinder pattern in metres (x, y across,
+    z the height above the base); the rest as there."""
+    m, n_q = base.shape[0], samples.shape[0]
+    h, w = depth.shape
+    inside = np.zeros(m, np.int64)
+    hidden = np.zeros(m, np.int64)
+    for d in range(m):
+        rot = rotations[d]
+        b0, b1, b2 = base[d, 0], base[d, 1], base[d, 2]
+        for s in range(n_q):
+            sx, sy, sz = samples[s, 0], samples[s, 1], -samples[s, 2]
+            q0 = b0 + (sx * rot[0, 0] + sy * rot[0, 1] + sz * rot[0, 2])
+            q1 = b1 + (sx * rot[1, 0] + sy * rot[1, 1] + sz * rot[1, 2])
+            q2 = b2 + (sx * rot[2, 0] + sy * rot[2, 1] + sz * rot[2, 2])
+            # The look-up of planner/compiled_scores.py ``observe_points``.
+            if not q2 > 1e-6:
+                continue
+            iz = 1.0 / q2
+            col = np.floor((K[0, 0] * q0 + K[0, 1] * q1) * iz + (K[0, 2] + 0.5))
+            row = np.floor(K[1, 1] * q1 * iz + (K[1, 2] + 0.5))
+            if not (col >= 0 and col < w and row >= 0 and row < h):
+                continue
+            dd = np.float64(depth[int(row), int(col)])
+            if not dd > 0:
+                continue
+            rr = row - K[1, 2]
+            p1 = rr * dd / K[1, 1]
+            p0 = (col - K[0, 2] - K[0, 1] * rr / K[1, 1]) * dd / K[0, 0]
+            e0, e1, e2 = p0 - b0, p1 - b1, dd - b2
+            lx = e0 * rot[0, 0] + e1 * rot[1, 0] + e2 * rot[2, 0]
+            ly = e0 * rot[0, 1] + e1 * rot[1, 1] + e2 * rot[2, 1]
+            up = -(e0 * rot[0, 2] + e1 * rot[1, 2] + e2 * rot[2, 2])
+            if up > floor[d] and up < height and lx * lx + ly * ly < rc * rc:
+                inside[d] += 1
+            if samples[s, 2] > floor[d] and q2 > dd + hidden_margin:
+                hidden[d] += 1
+    return inside, hidden

@@ -35,6 +35,7 @@ def cylinder_hits(
     floor: np.ndarray,
     view: ContactView,
     params: ContactParams,
+    compiled: bool = True,
 ) -> np.ndarray:
     """Observed points inside each cup's clearance cylinder plus the cylinder's samples hidden
     behind an observed surface (when at least :data:`HIDDEN_MIN_SHARE` of them are), (M,) int.
@@ -44,13 +45,29 @@ def cylinder_hits(
     belong to the contact surface itself. The cylinder has radius r + margin and reaches
     ``cylinder_height`` up along -approach. Its image footprint is sampled by disc patterns at
     levels every :data:`CYLINDER_STEP` (both divided by ``cylinder_detail``); each sample's pixel
-    is tested exactly.
+    is tested exactly. ``compiled``: one compiled loop per cup (planner/compiled_contact.py),
+    else the same in numpy (the reference it is tested against).
     """
     rc = params.cup_radius + params.cylinder_margin
     height = params.cylinder_height
     k = params.cylinder_detail
     n_lev = max(2, math.ceil(k * height / CYLINDER_STEP) + 1)
     xy = _cylinder_pattern(k * params.sectors, n_lev) * np.array([rc, rc, height])
+    if compiled:
+        from planner.compiled_contact import cylinder_counts
+
+        n_inside, n_hidden = cylinder_counts(
+            np.ascontiguousarray(base, np.float64),
+            np.ascontiguousarray(rotations, np.float64),
+            np.ascontiguousarray(floor, np.float64),
+            xy,
+            view.depth,
+            np.asarray(view.K, np.float64),
+            rc,
+            height,
+            HIDDEN_MARGIN,
+        )
+        return _with_share_rule(n_inside, n_hidden, xy.shape[0])
     q = base[:, None, :] + np.matmul(xy * np.array([1, 1, -1]), rotations.transpose(0, 2, 1))
     p, _ = observe(q, view)
     loc = np.matmul(p - base[:, None, :], rotations)
@@ -63,10 +80,17 @@ def cylinder_hits(
         # sight) may be inside a solid: a cylinder tilted under a taller neighbour's top, or
         # through a wall seen from its inner side, shows no point inside itself.
         hidden = (xy[None, :, 2] > floor[:, None]) & (q[..., 2] > p[..., 2] + HIDDEN_MARGIN)
-    n_hidden = np.count_nonzero(hidden, axis=1)
-    # A flying pixel in front hides a sample or two; a real occluder hides a share of them.
-    n_hidden = np.where(n_hidden >= HIDDEN_MIN_SHARE * xy.shape[0], n_hidden, 0)
-    return np.count_nonzero(inside, axis=1) + n_hidden
+    return _with_share_rule(
+        np.count_nonzero(inside, axis=1), np.count_nonzero(hidden, axis=1), xy.shape[0]
+    )
+
+
+def _with_share_rule(n_inside: np.ndarray, n_hidden: np.ndarray, n_samples: int) -> np.ndarray:
+    """Hits: the points inside, plus the hidden samples when they are a share of them (a
+    flying pixel in front hides a sample or two; a real occluder hides a share of them)."""
+    return np.asarray(
+        n_inside + np.where(n_hidden >= HIDDEN_MIN_SHARE * n_samples, n_hidden, 0), np.int64
+    )
 
 
 @lru_cache(maxsize=8)

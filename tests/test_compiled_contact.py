@@ -9,7 +9,7 @@ import pytest
 
 from planner import Gripper, PlannerConfig, Scene, plan
 from planner.clustering import cluster_points
-from planner.contact import ContactParams, ContactView, DiscFit, fit_discs
+from planner.contact import ContactParams, ContactView, DiscFit, cylinder_hits, fit_discs
 from planner.orientations import rotation
 from planner.points import affordable_points
 
@@ -89,3 +89,30 @@ def test_compiled_fit_matches_numpy_on_random_discs(real_scene: Scene) -> None:
     # The cases that matter occur: few inliers, partial lips, two labels under one disc.
     assert (got.inliers < 8).any() and ((got.coverage > 0) & (got.coverage < 1)).any()
     assert (got.foreign > 0).any() and np.isinf(got.deformation).any()
+
+
+def test_compiled_cylinder_matches_numpy(real_scene: Scene) -> None:
+    """Cylinders at random places and tilts over the real scene, with each cup's own floor,
+    and the fallback's finer sampling."""
+    view = view_of(real_scene)
+    rng = np.random.default_rng(3)
+    h, w = view.depth.shape
+    m = 300
+    v, u = rng.integers(0, h, m), rng.integers(0, w, m)
+    z = np.where(view.depth[v, u] > 0, view.depth[v, u], 0.7).astype(np.float64)
+    K = view.K
+    base = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
+    rots = rotation(
+        np.radians(rng.uniform(0, 360, m)),
+        np.radians(rng.uniform(0, 50, m)),
+        np.radians(rng.uniform(0, 360, m)),
+    )
+    floor = rng.uniform(0.002, 0.02, m)
+    for detail in (1, 3):
+        params = ContactParams(cup_radius=0.01, cylinder_detail=detail)
+        got = cylinder_hits(base, rots, floor, view, params)
+        np.testing.assert_array_equal(
+            got, cylinder_hits(base, rots, floor, view, params, compiled=False)
+        )
+        # Both outcomes occur: clear cylinders and cylinders into neighbours.
+        assert (got == 0).any() and (got >= 2).any()
