@@ -207,7 +207,11 @@ def cmd_eval(args: Any) -> int:
         fruit = [s for s in scenes if s.name.startswith("fruits")]
         if fruit:
             fruit_maps = [scene_maps(s, model, radius) for s in fruit]
-            rates = {n: multi_grasp_rate(fruit, [m[n] for m in fruit_maps]) for n in MAP_NAMES}
+            rates = {
+                n: multi_grasp_rate(fruit, [m[n] for m in fruit_maps])
+                for n in MAP_NAMES
+                if all(n in m for m in fruit_maps)
+            }
             rates["truth"] = multi_grasp_rate(fruit, [s.affordance for s in fruit])
         paths = write_report(summarize_topk(rows), rows, out, multi_rates=rates)
     print((out / "summary.md").read_text())

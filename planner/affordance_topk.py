@@ -18,9 +18,13 @@ from planner.scene import Scene
 from planner.seal_math import window_px
 
 K_VALUES = (1, 10, 50)
-MAP_NAMES = ("learned", "learned_floor", "analytic", "normal_variance")
-"""``learned_floor``: the learned map without the support plane (the tote floor) that
-:func:`planner.background.support_mask` finds from the depth and the camera pose."""
+MAP_NAMES = ("learned", "learned_floor", "analytic", "normal_variance", "analytic_object_mask")
+"""``learned``: the learned map on the depth alone; ``learned_floor``, ``analytic`` and
+``normal_variance``: each map without the support plane (the tote floor) that
+:func:`planner.background.support_mask` finds from the depth and the camera pose, as
+``--affordance`` gives them to the planner; ``analytic_object_mask``: the analytic estimate
+within the TRUE object mask, a reference for a cell that knows its objects (an empty-tote
+background image comes close), not a map a depth camera gives."""
 
 
 def normal_variance_affordance(
@@ -144,21 +148,26 @@ def judge_points(scene: Scene, pts: SuctionPoints, cup_radius: float) -> np.ndar
 def scene_maps(
     scene: Scene, model: AffordanceModel | str | Path | None = None, cup_radius: float = 0.01
 ) -> dict[str, np.ndarray]:
-    """The maps of a scene (``MAP_NAMES``): learned on the depth alone, learned without the
-    support plane (depth and camera pose), analytic and normal-variance within the object mask
-    when the scene's truth has one."""
+    """The maps of a scene (``MAP_NAMES``). Every depth-only map gets what the planner's
+    ``--affordance`` gives it, the depth and the camera pose (so the floor rule); the true
+    object mask, when the scene's truth has one, only the labelled reference row."""
     from planner.background import support_mask
 
-    ids = scene.truth.get("object_id")
-    mask = None if ids is None else np.asarray(ids) > 0
     learned = get_model(model).predict(scene.depth, scene.K, scene.color)
-    floor = support_mask(scene.depth, scene.K, scene.T_world_camera)
-    return {
+    keep = ~support_mask(scene.depth, scene.K, scene.T_world_camera)
+    maps = {
         "learned": learned,
-        "learned_floor": np.where(floor, 0.0, learned).astype(np.float32),
-        "analytic": analytic_affordance(scene.depth, scene.K, cup_radius, mask=mask),
-        "normal_variance": normal_variance_affordance(scene.depth, scene.K, cup_radius, mask),
+        "learned_floor": np.where(keep, learned, 0.0).astype(np.float32),
+        "analytic": analytic_affordance(scene.depth, scene.K, cup_radius, mask=keep),
+        "normal_variance": normal_variance_affordance(scene.depth, scene.K, cup_radius, keep),
     }
+    ids = scene.truth.get("object_id")
+    if ids is not None:
+        objects = np.asarray(ids) > 0
+        maps["analytic_object_mask"] = analytic_affordance(
+            scene.depth, scene.K, cup_radius, mask=objects
+        )
+    return maps
 
 
 def evaluate_topk(
@@ -174,7 +183,7 @@ def evaluate_topk(
     rows = []
     for s in tqdm(scenes, desc="affordance eval", unit="scene", disable=not progress):
         all_maps = scene_maps(s, model, cup_radius)
-        for name in maps:
+        for name in (m for m in maps if m in all_maps):
             pts = top_points(all_maps[name], s.depth, s.K, max(K_VALUES), cup_radius=cup_radius)
             sealed = judge_points(s, pts, cup_radius)
             rows.append(

@@ -3,6 +3,7 @@ and keeps the precision its model card states, bad model files are refused by na
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from pathlib import Path
 
@@ -152,3 +153,20 @@ def test_cli_learned_affordance(tmp_path: Path, capsys: pytest.CaptureFixture[st
     code = cli_main(["plan", "--scene", "builtin:two_boxes", "--affordance", f"learned:{junk}"])
     assert code == 2
     assert "junk.pt" in capsys.readouterr().err
+
+
+def test_every_compared_map_gets_only_the_depth_and_pose() -> None:
+    """The side-by-side table compares maps on the planner's input: wiping the scene's truth
+    changes none of them; only the labelled reference row uses the true object mask."""
+    from planner.affordance_topk import MAP_NAMES, scene_maps
+
+    scene, _ = generate_bin("boxes", 5, n_objects=4, width=160, height=120)
+    maps = scene_maps(scene)
+    assert set(maps) == set(MAP_NAMES)
+    blind = scene_maps(dataclasses.replace(scene, truth={}))
+    assert "analytic_object_mask" not in blind
+    for name, m in blind.items():
+        np.testing.assert_array_equal(m, maps[name], err_msg=name)
+    # The reference row does use the mask: off the objects it is 0.
+    off = np.asarray(scene.truth["object_id"]) <= 0
+    assert (maps["analytic_object_mask"][off] == 0).all() and (maps["analytic"][off] > 0).any()
