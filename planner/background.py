@@ -105,10 +105,31 @@ def support_mask(
             share = np.count_nonzero(np.abs(above) <= tol) / n_valid
             below = np.count_nonzero(above < -3 * tol) / n_valid
             if upright and share >= MIN_SHARE and below <= MAX_BELOW_SHARE:
-                out[valid] = above <= tol
+                out[valid] = _refined(pts, n, d, down, tol) <= tol
                 return out
             cloud = cloud.select_by_index(inliers, invert=True)
     return out
+
+
+def _refined(pts: np.ndarray, n: np.ndarray, d: float, down: np.ndarray, tol: float) -> np.ndarray:
+    """Signed heights (N,) of ``pts`` above the plane n . p + d = 0 once refitted by least
+    squares (twice) to all the points within ``tol`` of it. Open3D's RANSAC runs its trials in
+    parallel, so the seed alone does not fix the plane it returns (a few pixels at the mask's
+    border changed between calls); the refit lands both answers on the same plane, so that a
+    frame always gets the same mask."""
+    above = pts @ n + d
+    for _ in range(2):
+        near = pts[np.abs(above) <= tol]
+        if len(near) < 3:
+            break
+        c = near.mean(axis=0)
+        # The plane's normal: the direction of least spread of the near points.
+        _, vecs = np.linalg.eigh(np.cov((near - c).T))
+        n = vecs[:, 0]
+        if n @ down > 0:
+            n = -n
+        above = (pts - c) @ n
+    return np.asarray(above)
 
 
 __all__ = ["support_mask"]

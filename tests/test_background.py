@@ -74,3 +74,15 @@ def test_learned_map_loses_the_floor_too(bins: list[Scene]) -> None:
     assert support.sum() > 100 and aff[support].max() == 0.0
     objects = (scene.truth["object_id"] > 0) & (scene.depth > 0)
     assert (aff[objects] > 0.5).mean() > 0.1
+
+
+def test_a_frame_always_gets_the_same_mask(bins: list[Scene]) -> None:
+    """Open3D's RANSAC runs in parallel threads; the refit makes the answer the same each call
+    (it had differed in a few border pixels, on this small bin from the second call on)."""
+    from planner.scenes.bins import generate_bin
+
+    small, _ = generate_bin("boxes", 5, n_objects=4, width=160, height=120)
+    for s in [small, *bins]:
+        first = support_mask(s.depth, s.K, s.T_world_camera)
+        for _ in range(5):
+            assert np.array_equal(support_mask(s.depth, s.K, s.T_world_camera), first), s.name
