@@ -54,6 +54,8 @@ __all__ = [
 
 FRAMES_KEPT = 8
 """Frames a worker keeps per cell, newest last, for requests that name one."""
+CONFIGS_KEPT = 32
+"""Distinct validated config overrides a worker keeps (the oldest goes first)."""
 
 
 class PlannerWorker:
@@ -82,6 +84,8 @@ class PlannerWorker:
         self._frames: dict[tuple[str, str], bytes] = {}
         self._order: dict[str, list[str]] = {c: [] for c in self.cells}
         self._lock = threading.Lock()
+        self._grippers: dict[str, Any] = {}
+        self._configs: dict[str, Any] = {}
         self._queue: queue.Queue[Any] = queue.Queue()
         self._closed = threading.Event()
         self.session = open_session(cell.zenoh, "client")
@@ -157,12 +161,13 @@ class PlannerWorker:
             except queue.Empty:
                 continue
             try:
-                reply = self.answer(raw, att, cell)
+                text = self.answer_json(raw, att, cell)
             except Exception as exc:  # a worker bug still answers, never leaves a client hanging
-                reply = error_reply(None, f"internal error: {type(exc).__name__}: {exc}", self.name)
+                why = f"internal error: {type(exc).__name__}: {exc}"
+                text = json.dumps(error_reply(None, why, self.name))
             if not self._closed.is_set():
                 try:
-                    query.reply(query.key_expr, json.dumps(reply, allow_nan=False))
+                    query.reply(query.key_expr, text)
                 except Exception:
                     pass
             del query
@@ -171,33 +176,40 @@ class PlannerWorker:
         self, raw: bytes, attachment: bytes | None = None, cell: str | None = None
     ) -> dict[str, Any]:
         """The reply to one request of ``cell`` (never raises for bad input)."""
+        out: dict[str, Any] = json.loads(self.answer_json(raw, attachment, cell))
+        return out
+
+    def answer_json(
+        self, raw: bytes, attachment: bytes | None = None, cell: str | None = None
+    ) -> str:
+        """:meth:`answer` as the JSON text that is sent; a plan's reply is serialised once,
+        and the record stores that same text."""
         cell = cell or self.cells[0]
         try:
             req = PlanRequest.parse(raw)
         except MessageError as exc:
             from robot_bridge.messages import command_id_of
 
-            return error_reply(command_id_of(raw), str(exc), self.name)
+            return json.dumps(error_reply(command_id_of(raw), str(exc), self.name))
         end = time.monotonic() + self.wait_s
         while True:
             state, owner, stored = self.record.claim(req.id, self.name)
             if state == "done" and stored is not None:
                 out: dict[str, Any] = json.loads(stored)
                 out["duplicate"] = True
-                return out
+                return json.dumps(out, allow_nan=False)
             if state == "new" or owner == self.name:
                 break
             if not self._alive(owner, cell) and self.record.take_over(req.id, owner, self.name):
                 break
             if time.monotonic() > end:
-                return error_reply(
-                    req.id, f"request {req.id!r} is still being planned by {owner}", self.name
-                )
+                why = f"request {req.id!r} is still being planned by {owner}"
+                return json.dumps(error_reply(req.id, why, self.name))
             time.sleep(0.02)
-        reply = self._plan(req, attachment, cell)
-        self.record.finish(req.id, json.dumps(reply, allow_nan=False))
+        text = json.dumps(self._plan(req, attachment, cell), allow_nan=False)
+        self.record.finish(req.id, text)
         self.planned.append(req.id)
-        return reply
+        return text
 
     def _alive(self, worker: str, cell: str) -> bool:
         try:
@@ -207,15 +219,15 @@ class PlannerWorker:
             return False
 
     def _plan(self, req: PlanRequest, attachment: bytes | None, cell: str) -> dict[str, Any]:
-        from planner import Gripper, MulticupError, PlannerConfig, plan
+        from planner import MulticupError, plan
         from robot_bridge.frames import scene_from_frame
 
         frame_id = req.frame_id
         try:
             frame = decode_frame(attachment) if attachment else self._frame(cell, req.frame_id)
             frame_id = frame.frame_id
-            gripper = Gripper.load(req.gripper)
-            config = PlannerConfig().with_(**req.config)
+            gripper = self._gripper(req.gripper)
+            config = self._config(req.config)
             scene = scene_from_frame(frame)
             t0 = time.perf_counter()
             result = plan(scene, gripper, config)
@@ -242,6 +254,29 @@ class PlannerWorker:
             "plan_ms": round(ms, 3),
         }
 
+    def _gripper(self, name: str) -> Any:
+        """The preset ``name``, loaded once per worker (a preset file read and hashed on every
+        request cost 0.4 ms); a bad name raises on every request, as before."""
+        from planner import Gripper
+
+        if name not in self._grippers:
+            self._grippers[name] = Gripper.load(name)
+        return self._grippers[name]
+
+    def _config(self, overrides: dict[str, Any]) -> Any:
+        """``PlannerConfig`` with ``overrides``, validated once per distinct set (0.2 ms each
+        time); bad overrides raise on every request, as before."""
+        from planner import PlannerConfig
+
+        key = json.dumps(overrides, sort_keys=True, default=str)
+        config = self._configs.get(key)
+        if config is None:
+            config = PlannerConfig().with_(**overrides)
+            if len(self._configs) >= CONFIGS_KEPT:
+                self._configs.pop(next(iter(self._configs)))
+            self._configs[key] = config
+        return config
+
     def close(self) -> None:
         """Leave as a stopped worker would: the token goes, queued requests go unanswered
         (their clients retry with the same id)."""
@@ -262,16 +297,42 @@ class PlannerClient:
         self.keys = Keys(cell)
         self.balance = balance
         self._next = 0
+        # The live workers as Zenoh's liveliness reports them (tokens appearing and going),
+        # so that a request does not first ask the routers who is alive (0.4 ms a plan).
+        self._prefix = self.keys.alive_planner("")
+        self._live: set[str] = set()
+        self._live_lock = threading.Lock()
+        self._live_sub = session.liveliness().declare_subscriber(
+            self.keys.alive_planner("*"), self._on_alive, history=True
+        )
+
+    def _on_alive(self, sample: Any) -> None:
+        import zenoh
+
+        name = str(sample.key_expr)[len(self._prefix) :]
+        with self._live_lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._live.add(name)
+            else:
+                self._live.discard(name)
 
     def workers(self, timeout: float = 0.3) -> list[str]:
-        """The names of the live workers (their liveliness tokens), sorted."""
-        prefix = self.keys.alive_planner("")
-        names = []
+        """The names of the live workers (their liveliness tokens), sorted. When none has
+        been reported yet (just after start), the routers are asked, for up to ``timeout``
+        seconds."""
+        with self._live_lock:
+            names = set(self._live)
+        if names:
+            return sorted(names)
         for r in self.session.liveliness().get(self.keys.alive_planner("*"), timeout=timeout):
             ok = getattr(r, "ok", None)
             if ok is not None:
-                names.append(str(ok.key_expr)[len(prefix) :])
-        return sorted(set(names))
+                names.add(str(ok.key_expr)[len(self._prefix) :])
+        return sorted(names)
+
+    def close(self) -> None:
+        """Stop following the workers' liveliness (the session stays open)."""
+        undeclare_all([self._live_sub])
 
     def _key(self, live: list[str]) -> str:
         if not (self.balance and live):

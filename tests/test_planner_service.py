@@ -187,17 +187,31 @@ def test_an_approval_of_a_stale_frame_is_refused(tmp_path: Path, monkeypatch) ->
     scene = builtin_scene("bin")
     grasp = plan(scene, Gripper.load("two_cup"), PlannerConfig()).best
     assert grasp is not None
-    with SimCell(cell, scene, camera_hz=0.2) as sim:
+    # The camera's own loop publishes once at start, then every 1000 s: only the frames this
+    # test publishes follow (at 0.2 Hz one could land between publish_now and approve).
+    with SimCell(cell, scene, camera_hz=0.001) as sim:
         bridge = Bridge(cell, AuditLog(tmp_path / "audit.db"), reach=sim.reach)
         try:
+
+            def seen(frame_id: str) -> None:
+                end = time.monotonic() + 10
+                while bridge.latest_frame_id != frame_id and time.monotonic() < end:
+                    time.sleep(0.01)
+                assert bridge.latest_frame_id == frame_id
+
+            # The bridge's frame subscription reaches the router a moment after it starts:
+            # publish until it sees a frame (one sent before is lost for it, as for any
+            # subscriber that joins late).
+            end = time.monotonic() + 10
             first = sim.camera.publish_now()
-            end = time.monotonic() + 5
             while bridge.latest_frame_id != first and time.monotonic() < end:
-                time.sleep(0.01)
+                time.sleep(0.2)
+                if bridge.latest_frame_id != first:
+                    first = sim.camera.publish_now()
+            seen(first)
             assert bridge.approve(grasp, "p1", "s", "op", frame_id=first)
             newer = sim.camera.publish_now()
-            while bridge.latest_frame_id != newer and time.monotonic() < end:
-                time.sleep(0.01)
+            seen(newer)
             with pytest.raises(ApprovalError, match="stale"):
                 bridge.approve(grasp, "p2", "s", "op", frame_id=first)
             assert any("stale" in e.payload["reason"] for e in bridge.audit.events(kind="fault"))
