@@ -84,6 +84,7 @@ class PlannerWorker:
         self._frames: dict[tuple[str, str], bytes] = {}
         self._order: dict[str, list[str]] = {c: [] for c in self.cells}
         self._lock = threading.Lock()
+        self._ready: dict[str, tuple[str, DepthFrame, Any]] = {}  # cell: newest, decoded
         self._grippers: dict[str, Any] = {}
         self._configs: dict[str, Any] = {}
         self._queue: queue.Queue[Any] = queue.Queue()
@@ -122,6 +123,17 @@ class PlannerWorker:
             order.append(fid)
             while len(order) > FRAMES_KEPT:
                 self._frames.pop((cell, order.pop(0)), None)
+        # The newest frame is decoded now, while no request waits for it (0.7 ms of a live
+        # request's round trip otherwise); older ones are decoded when asked for.
+        try:
+            from robot_bridge.frames import scene_from_frame
+
+            frame = decode_frame(raw)
+            ready = (fid, frame, scene_from_frame(frame))
+        except Exception:  # the request that names it gets the error
+            return
+        with self._lock:
+            self._ready[cell] = ready
 
     def latest(self, cell: str | None = None) -> str:
         """The newest frame id seen for ``cell`` (default: the first cell), "" when none."""
@@ -137,8 +149,15 @@ class PlannerWorker:
         with self._lock:
             return self._frames.get((cell or self.cells[0], frame_id))
 
-    def _frame(self, cell: str, frame_id: str) -> DepthFrame:
+    def _frame(self, cell: str, frame_id: str) -> tuple[DepthFrame, Any]:
+        """The frame ``frame_id`` of ``cell`` ("latest": the newest) and its scene."""
+        from robot_bridge.frames import scene_from_frame
+
         fid = self.latest(cell) if frame_id == "latest" else frame_id
+        with self._lock:
+            ready = self._ready.get(cell)
+        if ready is not None and ready[0] == fid:
+            return ready[1], ready[2]
         raw = self.frame_bytes(fid, cell)
         if raw is None:
             raise UnknownFrameError(
@@ -146,7 +165,8 @@ class PlannerWorker:
                 f"{FRAMES_KEPT} frames of {Keys(cell).camera_depth}); send the frame along or "
                 "ask for 'latest'"
             )
-        return decode_frame(raw)
+        frame = decode_frame(raw)
+        return frame, scene_from_frame(frame)
 
     # -- requests ---------------------------------------------------------------------------
     def _on_query(self, query: Any) -> None:
@@ -224,11 +244,14 @@ class PlannerWorker:
 
         frame_id = req.frame_id
         try:
-            frame = decode_frame(attachment) if attachment else self._frame(cell, req.frame_id)
+            if attachment:
+                frame = decode_frame(attachment)
+                scene = scene_from_frame(frame)
+            else:
+                frame, scene = self._frame(cell, req.frame_id)
             frame_id = frame.frame_id
             gripper = self._gripper(req.gripper)
             config = self._config(req.config)
-            scene = scene_from_frame(frame)
             t0 = time.perf_counter()
             result = plan(scene, gripper, config)
             ms = (time.perf_counter() - t0) * 1000
