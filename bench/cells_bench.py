@@ -83,7 +83,7 @@ def main() -> int:
         print(f"{args.cells} cells at {args.rate:g} frames/s, {len(client.workers())} workers")
 
         # Service overhead: the round trip minus the worker's own planning time, against an
-        # echo of a reply of the same size on the same routers.
+        # echo of a reply of the same size through the same two routers.
         frame = frame_from_scene(scene, names[0])
         raw = encode_frame(frame)
         local = []
@@ -110,9 +110,12 @@ def main() -> int:
             r = client.plan(gripper=args.gripper, frame_id="latest", timeout=10.0)
             over_id.append((time.perf_counter() - t0) * 1000 - float(r.get("plan_ms", 0.0)))
         blob = b"x" * reply_size
-        eq = session.declare_queryable(
+        # The echo answers behind the second router, where the workers are: the same two hops.
+        echo_session = open_session(base.with_zenoh(router_endpoint=b).zenoh, "client")
+        eq = echo_session.declare_queryable(
             "bench/echo", lambda q: q.reply(q.key_expr, blob), complete=True
         )
+        time.sleep(0.5)  # the queryable's declaration reaches the first router
         echo_frame = []
         for _ in range(20):
             t0 = time.perf_counter()
@@ -122,6 +125,7 @@ def main() -> int:
             list(session.get("bench/echo", payload=raw[:2000], attachment=raw, timeout=5.0))
             echo_frame.append((time.perf_counter() - t0) * 1000)
         eq.undeclare()
+        echo_session.close()
         print(
             f"in-process plan() median {statistics.median(local):.1f} ms; service overhead "
             f"(round trip - planning): frame named by id {statistics.median(over_id):.1f} ms "
