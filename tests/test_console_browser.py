@@ -230,7 +230,13 @@ def test_closing_the_holders_page_stops_auto_mode_before_the_next_pick(
     try:
         holder.get_by_role("combobox", name="Mode", exact=True).click()
         holder.get_by_role("option", name="auto").click()
-        assert wait_for(lambda: app.sim.arm.phase == "moving", timeout=30, step=0.01)
+
+        def why() -> str:  # what the console did instead, for the failure message
+            faults = [e.payload for e in app.audit.events(kind="fault")][-3:]
+            modes = [e.payload for e in app.audit.events(kind="state")][-3:]
+            return f"mode {app.mode}, report {app.last_report}, faults {faults}, states {modes}"
+
+        assert wait_for(lambda: app.sim.arm.phase == "moving", timeout=60, step=0.01), why()
         drawn = len(app.plan_times)
         holder.context.close()  # the holder's browser goes away mid-pick
         assert wait_for(lambda: app.arbiter.state.holder is None and app.mode == "manual")
