@@ -183,6 +183,30 @@ def _lip(
     return whole, curved, saddle / math.sqrt(2.0)
 
 
+@njit(cache=True, inline="always")
+def _look(
+    q0: float, q1: float, q2: float, depth: np.ndarray, K: np.ndarray
+) -> tuple[bool, float, float, float, int, int]:
+    """The look-up of planner/compiled_scores.py ``observe_points`` for one point (camera
+    frame, metres): whether its pixel has a reading, the back-projected point there and the
+    pixel's row and column."""
+    h, w = depth.shape
+    if not q2 > 1e-6:
+        return False, 0.0, 0.0, 0.0, 0, 0
+    iz = 1.0 / q2
+    col = np.floor((K[0, 0] * q0 + K[0, 1] * q1) * iz + (K[0, 2] + 0.5))
+    row = np.floor(K[1, 1] * q1 * iz + (K[1, 2] + 0.5))
+    if not (col >= 0 and col < w and row >= 0 and row < h):
+        return False, 0.0, 0.0, 0.0, 0, 0
+    dd = np.float64(depth[int(row), int(col)])
+    if not dd > 0:
+        return False, 0.0, 0.0, 0.0, 0, 0
+    rr = row - K[1, 2]
+    p1 = rr * dd / K[1, 1]
+    p0 = (col - K[0, 2] - K[0, 1] * rr / K[1, 1]) * dd / K[0, 0]
+    return True, p0, p1, dd, int(row), int(col)
+
+
 @njit(cache=True)
 def disc_fits(
     centers: np.ndarray,
@@ -210,7 +234,6 @@ def disc_fits(
     tolerance, ``band``: first fit's half band, metres; samples from ``lip_from`` on are the
     lip rings; ``rim_basis``: see :func:`_lip`."""
     m, n_s = centers.shape[0], xy.shape[0]
-    h, w = depth.shape
     vec = np.zeros((2, m, 3))
     real = np.zeros((5, m))
     count = np.zeros((3, m), np.int64)
@@ -220,7 +243,6 @@ def disc_fits(
     lab = np.zeros(n_s, np.int64)
     flags = np.zeros((2, n_s), np.bool_)
     seen, use = flags[0], flags[1]
-    p = np.empty(3)
     work = np.empty((3, 4))
     for d in range(m):
         c0, c1, c2 = centers[d, 0], centers[d, 1], centers[d, 2]
@@ -235,23 +257,11 @@ def disc_fits(
             lab[s] = 0
             seen[s] = False
             x[s] = y[s] = z[s] = np.nan
-            # The look-up of planner/compiled_scores.py ``observe_points``.
-            if not q2 > 1e-6:
+            found, p0, p1, p2, row, col = _look(q0, q1, q2, depth, K)
+            if not found:
                 continue
-            iz = 1.0 / q2
-            col = np.floor((K[0, 0] * q0 + K[0, 1] * q1) * iz + (K[0, 2] + 0.5))
-            row = np.floor(K[1, 1] * q1 * iz + (K[1, 2] + 0.5))
-            if not (col >= 0 and col < w and row >= 0 and row < h):
-                continue
-            dd = np.float64(depth[int(row), int(col)])
-            if not dd > 0:
-                continue
-            rr = row - K[1, 2]
-            p[1] = rr * dd / K[1, 1]
-            p[0] = (col - K[0, 2] - K[0, 1] * rr / K[1, 1]) * dd / K[0, 0]
-            p[2] = dd
-            lab[s] = labels[int(row), int(col)]
-            e0, e1, e2 = p[0] - c0, p[1] - c1, p[2] - c2
+            lab[s] = labels[row, col]
+            e0, e1, e2 = p0 - c0, p1 - c1, p2 - c2
             x[s] = e0 * rot[0, 0] + e1 * rot[1, 0] + e2 * rot[2, 0]
             y[s] = e0 * rot[0, 1] + e1 * rot[1, 1] + e2 * rot[2, 1]
             z[s] = e0 * rot[0, 2] + e1 * rot[1, 2] + e2 * rot[2, 2]
@@ -327,7 +337,6 @@ def cylinder_counts(
     surface, (M,) int64 each. ``samples``: (Q, 3) the cylinder pattern in metres (x, y across,
     z the height above the base); the rest as there."""
     m, n_q = base.shape[0], samples.shape[0]
-    h, w = depth.shape
     inside = np.zeros(m, np.int64)
     hidden = np.zeros(m, np.int64)
     for d in range(m):
@@ -338,20 +347,9 @@ def cylinder_counts(
             q0 = b0 + (sx * rot[0, 0] + sy * rot[0, 1] + sz * rot[0, 2])
             q1 = b1 + (sx * rot[1, 0] + sy * rot[1, 1] + sz * rot[1, 2])
             q2 = b2 + (sx * rot[2, 0] + sy * rot[2, 1] + sz * rot[2, 2])
-            # The look-up of planner/compiled_scores.py ``observe_points``.
-            if not q2 > 1e-6:
+            found, p0, p1, dd, _, _ = _look(q0, q1, q2, depth, K)
+            if not found:
                 continue
-            iz = 1.0 / q2
-            col = np.floor((K[0, 0] * q0 + K[0, 1] * q1) * iz + (K[0, 2] + 0.5))
-            row = np.floor(K[1, 1] * q1 * iz + (K[1, 2] + 0.5))
-            if not (col >= 0 and col < w and row >= 0 and row < h):
-                continue
-            dd = np.float64(depth[int(row), int(col)])
-            if not dd > 0:
-                continue
-            rr = row - K[1, 2]
-            p1 = rr * dd / K[1, 1]
-            p0 = (col - K[0, 2] - K[0, 1] * rr / K[1, 1]) * dd / K[0, 0]
             e0, e1, e2 = p0 - b0, p1 - b1, dd - b2
             lx = e0 * rot[0, 0] + e1 * rot[1, 0] + e2 * rot[2, 0]
             ly = e0 * rot[0, 1] + e1 * rot[1, 1] + e2 * rot[2, 1]

@@ -20,6 +20,26 @@ def view_of(scene: Scene) -> ContactView:
     return ContactView(scene.depth, scene.K, labels)
 
 
+def poses(
+    rng: np.random.Generator,
+    K: np.ndarray,
+    u: np.ndarray,
+    v: np.ndarray,
+    z: np.ndarray,
+    max_tilt_deg: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Points at pixels (u, v) and depths z (M,), and random rotations whose approach is
+    within ``max_tilt_deg`` of the optical axis: (M, 3) metres, (M, 3, 3)."""
+    pts = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
+    m = len(z)
+    rots = rotation(
+        np.radians(rng.uniform(0, 360, m)),
+        np.radians(rng.uniform(0, max_tilt_deg, m)),
+        np.radians(rng.uniform(0, 360, m)),
+    )
+    return pts, rots
+
+
 def assert_same(a: DiscFit, b: DiscFit) -> None:
     for name in DiscFit.__dataclass_fields__:
         x, y = getattr(a, name), getattr(b, name)
@@ -76,13 +96,7 @@ def test_compiled_fit_matches_numpy_on_random_discs(real_scene: Scene) -> None:
     uc = np.clip(u, 0, w - 1)
     z = np.where(inside & (depth[v, uc] > 0), depth[v, uc], 0.6).astype(np.float64)
     z += rng.normal(0.0, 0.004, m)
-    K = view.K
-    centers = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
-    rots = rotation(
-        np.radians(rng.uniform(0, 360, m)),
-        np.radians(rng.uniform(0, 40, m)),
-        np.radians(rng.uniform(0, 360, m)),
-    )
+    centers, rots = poses(rng, view.K, u, v, z, max_tilt_deg=40.0)
     params = ContactParams(cup_radius=0.01)
     got = fit_discs(centers, rots, view, params)
     assert_same(got, fit_discs(centers, rots, view, params, compiled=False))
@@ -100,13 +114,7 @@ def test_compiled_cylinder_matches_numpy(real_scene: Scene) -> None:
     m = 300
     v, u = rng.integers(0, h, m), rng.integers(0, w, m)
     z = np.where(view.depth[v, u] > 0, view.depth[v, u], 0.7).astype(np.float64)
-    K = view.K
-    base = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
-    rots = rotation(
-        np.radians(rng.uniform(0, 360, m)),
-        np.radians(rng.uniform(0, 50, m)),
-        np.radians(rng.uniform(0, 360, m)),
-    )
+    base, rots = poses(rng, view.K, u, v, z, max_tilt_deg=50.0)
     floor = rng.uniform(0.002, 0.02, m)
     for detail in (1, 3):
         params = ContactParams(cup_radius=0.01, cylinder_detail=detail)
