@@ -225,7 +225,9 @@ def test_closing_the_holders_page_stops_auto_mode_before_the_next_pick(
 ) -> None:
     holder, watcher, holder_id = holder_and_watcher(browser, app)
     fast = app.bridge.cell
-    app.bridge.cell = replace(fast, joint_speed=1.0)  # a pick long enough to close the page in
+    # A pick long enough (about 15 s) to close the page in, even when the option's click
+    # returns late on a loaded machine (at 1 rad/s a whole pick once ended before it did).
+    app.bridge.cell = replace(fast, joint_speed=0.4)
     seen = len(app.audit.events(kind="approval"))
     try:
         holder.get_by_role("combobox", name="Mode", exact=True).click()
@@ -236,7 +238,8 @@ def test_closing_the_holders_page_stops_auto_mode_before_the_next_pick(
             modes = [e.payload for e in app.audit.events(kind="state")][-3:]
             return f"mode {app.mode}, report {app.last_report}, faults {faults}, states {modes}"
 
-        assert wait_for(lambda: app.sim.arm.phase == "moving", timeout=60, step=0.01), why()
+        # The approved pick is under way (its cycle runs; the arm moves in most of it).
+        assert wait_for(lambda: app._cycle_running(), timeout=60, step=0.01), why()
         drawn = len(app.plan_times)
         holder.context.close()  # the holder's browser goes away mid-pick
         assert wait_for(lambda: app.arbiter.state.holder is None and app.mode == "manual")
