@@ -1,14 +1,17 @@
-"""Compiled disc fits of the contact stage (numba): planner/contact_surface.py
-``fit_discs`` one disc at a time, instead of some sixty (M, S) array temporaries per
-pass. On the real scene with two cups the stage fits 64 to 128 discs of 81 samples per pass;
-there numpy spent 4 ms a plan on call overhead, most of the stage's budget of 5 ms.
+"""Compiled loops of the contact stage (numba): planner/contact_surface.py ``fit_discs`` one
+disc at a time, and planner/contact_cylinder.py ``cylinder_hits`` one cup at a time, instead
+of some sixty (M, S) array temporaries per pass. On the real scene with two cups the stage fits
+64 to 128 discs of 81 samples per pass; there numpy spent 4 ms a plan on call overhead, most of
+the stage's budget of 5 ms. Both look their samples up in the depth image with
+:func:`planner.compiled_scores.look_up`.
 
 The arithmetic is the numpy version's: the same samples, medians, least-squares planes,
 inlier bands, majority label and debiased quadratic lip. The small normal equations (3x3 and
 6x6) are solved here by Gauss-Jordan elimination with partial pivoting, as LAPACK's ``gesv``
 does for numpy, but without a library call and its copies per disc; sums run in sample order
-rather than numpy's pairwise order. Results agree to about 1e-12 (tests/test_contact.py
-compares them).
+rather than numpy's pairwise order. Results agree to about 1e-12, and to 1e-7 for a plane
+through a few nearly collinear samples at the image border (tests/test_compiled_contact.py
+compares them at 1e-6).
 """
 
 from __future__ import annotations
@@ -17,6 +20,8 @@ import math
 
 import numpy as np
 from numba import njit
+
+from planner.compiled_scores import look_up
 
 
 @njit(cache=True)
@@ -183,30 +188,6 @@ def _lip(
     return whole, curved, saddle / math.sqrt(2.0)
 
 
-@njit(cache=True, inline="always")
-def _look(
-    q0: float, q1: float, q2: float, depth: np.ndarray, K: np.ndarray
-) -> tuple[bool, float, float, float, int, int]:
-    """The look-up of planner/compiled_scores.py ``observe_points`` for one point (camera
-    frame, metres): whether its pixel has a reading, the back-projected point there and the
-    pixel's row and column."""
-    h, w = depth.shape
-    if not q2 > 1e-6:
-        return False, 0.0, 0.0, 0.0, 0, 0
-    iz = 1.0 / q2
-    col = np.floor((K[0, 0] * q0 + K[0, 1] * q1) * iz + (K[0, 2] + 0.5))
-    row = np.floor(K[1, 1] * q1 * iz + (K[1, 2] + 0.5))
-    if not (col >= 0 and col < w and row >= 0 and row < h):
-        return False, 0.0, 0.0, 0.0, 0, 0
-    dd = np.float64(depth[int(row), int(col)])
-    if not dd > 0:
-        return False, 0.0, 0.0, 0.0, 0, 0
-    rr = row - K[1, 2]
-    p1 = rr * dd / K[1, 1]
-    p0 = (col - K[0, 2] - K[0, 1] * rr / K[1, 1]) * dd / K[0, 0]
-    return True, p0, p1, dd, int(row), int(col)
-
-
 @njit(cache=True)
 def disc_fits(
     centers: np.ndarray,
@@ -257,7 +238,7 @@ def disc_fits(
             lab[s] = 0
             seen[s] = False
             x[s] = y[s] = z[s] = np.nan
-            found, p0, p1, p2, row, col = _look(q0, q1, q2, depth, K)
+            found, p0, p1, p2, row, col = look_up(q0, q1, q2, depth, K)
             if not found:
                 continue
             lab[s] = labels[row, col]
@@ -347,7 +328,7 @@ def cylinder_counts(
             q0 = b0 + (sx * rot[0, 0] + sy * rot[0, 1] + sz * rot[0, 2])
             q1 = b1 + (sx * rot[1, 0] + sy * rot[1, 1] + sz * rot[1, 2])
             q2 = b2 + (sx * rot[2, 0] + sy * rot[2, 1] + sz * rot[2, 2])
-            found, p0, p1, dd, _, _ = _look(q0, q1, q2, depth, K)
+            found, p0, p1, dd, _, _ = look_up(q0, q1, q2, depth, K)
             if not found:
                 continue
             e0, e1, e2 = p0 - b0, p1 - b1, dd - b2

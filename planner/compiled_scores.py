@@ -114,6 +114,30 @@ def object_scores(
     return n_obj, jd_jv, jo_sum, jo_cnt, need_row[:n_need], need_cup[:n_need]
 
 
+@njit(cache=True, inline="always")
+def look_up(
+    q0: float, q1: float, q2: float, depth: np.ndarray, K: np.ndarray
+) -> tuple[bool, float, float, float, int, int]:
+    """One point (camera frame, metres) looked up in the depth image: whether the pixel it
+    projects to (rounded, pixel u's centre at u) has a reading, the back-projected point of
+    that pixel and its row and column."""
+    h, w = depth.shape
+    if not q2 > 1e-6:
+        return False, 0.0, 0.0, 0.0, 0, 0
+    iz = 1.0 / q2
+    col = np.floor((K[0, 0] * q0 + K[0, 1] * q1) * iz + (K[0, 2] + 0.5))
+    row = np.floor(K[1, 1] * q1 * iz + (K[1, 2] + 0.5))
+    if not (col >= 0 and col < w and row >= 0 and row < h):
+        return False, 0.0, 0.0, 0.0, 0, 0
+    d = np.float64(depth[int(row), int(col)])
+    if not d > 0:
+        return False, 0.0, 0.0, 0.0, 0, 0
+    rr = row - K[1, 2]
+    p1 = rr * d / K[1, 1]
+    p0 = (col - K[0, 2] - K[0, 1] * rr / K[1, 1]) * d / K[0, 0]
+    return True, p0, p1, d, int(row), int(col)
+
+
 @njit(cache=True)
 def observe_points(
     q: np.ndarray, depth: np.ndarray, labels: np.ndarray, K: np.ndarray
@@ -121,30 +145,16 @@ def observe_points(
     """planner/contact_surface.py ``observe`` for (M, 3) points: the back-projected point of
     the pixel each projects to (NaN off the image or without a reading) and that pixel's
     label (0 there), with the same arithmetic, in one pass instead of twenty array temporaries."""
-    h, w = depth.shape
     m = q.shape[0]
     out = np.empty((m, 3))
     lab = np.zeros(m, np.int64)
     for i in range(m):
-        x, y, z = q[i, 0], q[i, 1], q[i, 2]
-        if not z > 1e-6:
+        found, p0, p1, p2, row, col = look_up(q[i, 0], q[i, 1], q[i, 2], depth, K)
+        if not found:
             out[i, :] = np.nan
             continue
-        iz = 1.0 / z
-        col = np.floor((K[0, 0] * x + K[0, 1] * y) * iz + (K[0, 2] + 0.5))
-        row = np.floor(K[1, 1] * y * iz + (K[1, 2] + 0.5))
-        if not (col >= 0 and col < w and row >= 0 and row < h):
-            out[i, :] = np.nan
-            continue
-        d = np.float64(depth[int(row), int(col)])
-        if not d > 0:
-            out[i, :] = np.nan
-            continue
-        rr = row - K[1, 2]
-        out[i, 1] = rr * d / K[1, 1]
-        out[i, 0] = (col - K[0, 2] - K[0, 1] * rr / K[1, 1]) * d / K[0, 0]
-        out[i, 2] = d
-        lab[i] = labels[int(row), int(col)]
+        out[i, 0], out[i, 1], out[i, 2] = p0, p1, p2
+        lab[i] = labels[row, col]
     return out, lab
 
 
