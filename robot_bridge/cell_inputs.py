@@ -18,7 +18,7 @@ from robot_bridge.audit import AuditLog
 from robot_bridge.errors import MessageError
 from robot_bridge.held_cups import HeldCups
 from robot_bridge.keys import Keys
-from robot_bridge.messages import ArmState, EStop, Message, ValveState, _load, decode
+from robot_bridge.messages import ArmState, EStop, ValveState, _load, decode_sample
 
 
 class CellInputs:
@@ -77,29 +77,21 @@ class CellInputs:
             self._trigger_abort(f"{who} controller lost")
         self._emit("alive", dict(self.alive))
 
-    @staticmethod
-    def _decoded(sample: Any, kind: type[Message]) -> Any:
-        """A publication's message, or None when it is malformed (ignored, never acted on)."""
-        try:
-            return decode(sample.payload.to_bytes(), kind)
-        except MessageError:
-            return None
-
     def _on_arm(self, sample: Any) -> None:
-        state = self._decoded(sample, ArmState)
+        state = decode_sample(sample, ArmState)
         if state is not None:
             self.arm_state = state
             self._emit("arm_state", state)
 
     def _on_valve(self, sample: Any) -> None:
-        state = self._decoded(sample, ValveState)
+        state = decode_sample(sample, ValveState)
         if state is not None:
             self.valve_state = state
             self.note_valves(state.cups)
             self._emit("valve_state", state)
 
     def _on_estop(self, sample: Any) -> None:
-        e = self._decoded(sample, EStop)
+        e = decode_sample(sample, EStop)
         if e is None:
             return
         self.estopped = e.active

@@ -70,6 +70,7 @@ __all__ = [
     "ValveState",
     "command_id_of",
     "decode",
+    "decode_sample",
     "new_id",
 ]
 
@@ -346,6 +347,15 @@ def decode(raw: bytes | str, expect: type[Message] | None = None, **limits: int)
     if expect is not None and cls is not expect:
         raise MessageError(f"message.type: found {t!r}, expected {expect.TYPE!r}")
     return cls.parse(d, **limits)  # type: ignore[attr-defined]
+
+
+def decode_sample(sample: Any, expect: type[Message]) -> Any:
+    """A Zenoh publication's message of type ``expect``, or None when it is malformed: a
+    publication has nobody to answer, so a bad one is ignored and never acted on."""
+    try:
+        return decode(sample.payload.to_bytes(), expect)
+    except MessageError:
+        return None
 
 
 def command_id_of(raw: bytes | str) -> str | None:

@@ -13,7 +13,7 @@ from typing import Any, TypeVar
 from robot_bridge.cell_config import CellConfig
 from robot_bridge.controller import CommandServer, Faults
 from robot_bridge.keys import Keys
-from robot_bridge.messages import Ack, EStop, Message, decode
+from robot_bridge.messages import Ack, EStop, Message, decode_sample
 from robot_bridge.reachability import Reachability
 from robot_bridge.zenoh_session import open_session
 
@@ -91,15 +91,13 @@ class SimController:
 
     @staticmethod
     def decoded(kind: type[M], handler: Callable[[M], None]) -> Callable[[Any], None]:
-        """A subscriber callback that hands ``handler`` each sample decoded as ``kind``; a
-        malformed sample is dropped (a publication has nobody to answer)."""
+        """A subscriber callback that hands ``handler`` each sample decoded as ``kind``
+        (:func:`robot_bridge.messages.decode_sample`: a malformed one is dropped)."""
 
         def on_sample(sample: Any) -> None:
-            try:
-                msg = decode(sample.payload.to_bytes(), kind)
-            except Exception:
-                return
-            handler(msg)
+            msg = decode_sample(sample, kind)
+            if msg is not None:
+                handler(msg)
 
         return on_sample
 
