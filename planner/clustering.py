@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.bounds import column_bounds
 from planner.config import PlannerConfig
 from planner.points import AffordablePoints
 
@@ -37,8 +38,8 @@ class Clusters:
 
 def _image_components(pts: AffordablePoints, depth: np.ndarray, gap: float) -> np.ndarray:
     """Connected components of the affordable mask over 4-neighbours, cut at depth gaps."""
-    r0, c0 = pts.pixels.min(axis=0)
-    r1, c1 = pts.pixels.max(axis=0) + 1
+    (r0, c0), (r1, c1) = column_bounds(pts.pixels)
+    r1, c1 = r1 + 1, c1 + 1
     h, w = int(r1 - r0), int(c1 - c0)
     depth = depth[r0:r1, c0:c1]
     node = np.full((h, w), -1, dtype=np.int64)
@@ -79,21 +80,11 @@ def cluster_points(pts: AffordablePoints, depth: np.ndarray, config: PlannerConf
     remap[big] = np.arange(1, big.size + 1)
     lab = np.where(valid, remap[np.maximum(comp, 0)], 0)
     n_lab = big.size + 1
-    size = np.bincount(lab, minlength=n_lab)
-    p = pts.points
-    cnt = np.maximum(size, 1)[:, None]
-    centroid = np.stack([np.bincount(lab, p[:, k], n_lab) for k in range(3)], axis=1) / cnt
-    d = np.linalg.norm(p - centroid[lab], axis=1)
-    dmax = np.zeros(n_lab)
-    np.maximum.at(dmax, lab, d)
-    dn = np.where(dmax[lab] > 0, d / np.where(dmax[lab] > 0, dmax[lab], 1.0), 0.0)
-    q = p - centroid[lab]
-    cov = np.empty((n_lab, 3, 3))
-    for a in range(3):
-        for b in range(a, 3):
-            s = np.bincount(lab, q[:, a] * q[:, b], n_lab) / cnt[:, 0]
-            cov[:, a, b] = s
-            cov[:, b, a] = s
+    from planner.compiled_scores import cluster_moments
+
+    size, centroid, dn, cov = cluster_moments(
+        lab, np.ascontiguousarray(pts.points, dtype=np.float64), n_lab
+    )
     _, vecs = np.linalg.eigh(cov)
     axis = vecs[:, :, 2]
     rows, cols = pts.pixels[:, 0], pts.pixels[:, 1]

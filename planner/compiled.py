@@ -40,25 +40,35 @@ def _occupied(lin: np.int64, table: np.ndarray, keys: np.ndarray) -> bool:
 @njit(cache=True)
 def anchored_hits(
     lin_o: np.ndarray,
+    cells_o: np.ndarray,
     off_lin: np.ndarray,
+    offsets: np.ndarray,
     table: np.ndarray,
     keys: np.ndarray,
     min_cups: int,
     max_out: int,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
-    """Every (orientation k, TCP) where at least ``min_cups`` cups land on occupied cells.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Every (orientation k, TCP cell) where at least ``min_cups`` cups land on occupied cells,
+    by orientation, then TCP cell (lexicographic).
 
-    ``lin_o``: (M,) padded linear index of the occupied cells; ``off_lin``: (K, n) linear cup
-    offsets from the TCP; ``table``: (cells,) bool occupancy of the padded cells, or empty,
-    then ``keys`` (M,) the sorted linear indices of the occupied cells. Returns the anchor
-    cell's row, the orientation, the anchor cup and the bitmask of each hit, and whether more
-    than ``max_out`` hits were found (then the output stops there).
+    ``lin_o``: (M,) padded linear index of the occupied cells, ``cells_o`` (M, 3) their
+    indices; ``off_lin``: (K, n) linear cup offsets from the TCP, ``offsets`` (K, n, 3) the
+    same as cell offsets; ``table``: (cells,) bool occupancy of the padded cells, or empty,
+    then ``keys`` (M,) the sorted linear indices of the occupied cells. Returns the
+    orientation, the (C, 3) TCP cell and the bitmask of each hit, and whether more than
+    ``max_out`` hits were found (then the output stops there).
+
+    Each hit is found once, from its lowest active cup (the anchor) on an occupied cell, so
+    the TCP cells of one orientation come in one rising run per anchor cup (``lin_o`` is
+    sorted); the runs are merged per orientation here, instead of a stable sort of all hits
+    afterwards (45 ms of the 16-cup array's 0.7 s on the real scene).
     """
     m_cells = lin_o.size
     n_orient, n_cups = off_lin.shape
     cap = 1024
-    out_m = np.empty(cap, np.int64)
     out_k = np.empty(cap, np.int64)
+    out_t = np.empty(cap, np.int64)
+    out_m = np.empty(cap, np.int64)
     out_i = np.empty(cap, np.int64)
     out_b = np.empty(cap, np.int64)
     n = 0
@@ -66,6 +76,7 @@ def anchored_hits(
     for k in range(n_orient):
         if over:
             break
+        start = n
         for m in range(m_cells):
             if over:
                 break
@@ -93,16 +104,28 @@ def anchored_hits(
                     break
                 if n == cap:
                     cap *= 2
-                    out_m = _grow(out_m, cap)
                     out_k = _grow(out_k, cap)
+                    out_t = _grow(out_t, cap)
+                    out_m = _grow(out_m, cap)
                     out_i = _grow(out_i, cap)
                     out_b = _grow(out_b, cap)
-                out_m[n] = m
                 out_k[n] = k
+                out_t[n] = base
+                out_m[n] = m
                 out_i[n] = i
                 out_b[n] = bits
                 n += 1
-    return out_m[:n], out_k[:n], out_i[:n], out_b[:n], over
+        if n - start > 1 and n_cups - min_cups > 0:
+            # A TCP has one anchor, so the keys of one orientation are distinct.
+            order = np.argsort(out_t[start:n]) + start
+            out_m[start:n] = out_m[order]
+            out_i[start:n] = out_i[order]
+            out_b[start:n] = out_b[order]
+    cell = np.empty((n, 3), np.int64)
+    for r in range(n):
+        for d in range(3):
+            cell[r, d] = cells_o[out_m[r], d] - offsets[out_k[r], out_i[r], d]
+    return out_k[:n], cell, out_b[:n], over
 
 
 @njit(cache=True)
@@ -117,14 +140,24 @@ def _scan(
     c: np.ndarray, points: np.ndarray, s0: int, s1: int, best: float, best_j: int
 ) -> tuple[float, int]:
     """Nearest of the points[s0:s1] (sorted by cube) to ``c`` if nearer than ``best`` (squared
-    metres); of two at one distance (which measured data never shows) the one met first."""
+    metres); of two at one distance (which measured data never shows) the lower index.
+
+    The run's own nearest first, by a plain strict minimum (the lowest index of a tie within
+    the run, as indices rise), then the tie with ``best`` from other runs: with the tie test
+    inside the loop LLVM kept a second branch per point, and the check took 1.46x as long
+    (the real scene with two cups: 8.1 -> 5.6 ms, the same answers)."""
+    rb = np.inf
+    rj = -1
+    c0, c1, c2 = c[0], c[1], c[2]
     for s in range(s0, s1):
-        dx = points[s, 0] - c[0]
-        dy = points[s, 1] - c[1]
-        dz = points[s, 2] - c[2]
+        dx = points[s, 0] - c0
+        dy = points[s, 1] - c1
+        dz = points[s, 2] - c2
         d2 = dx * dx + dy * dy + dz * dz
-        if d2 < best or (d2 == best and best_j >= 0 and s < best_j):
-            best, best_j = d2, s
+        if d2 < rb:
+            rb, rj = d2, s
+    if rb < best or (rb == best and best_j >= 0 and rj < best_j):
+        return rb, rj
     return best, best_j
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from planner.bounds import column_bounds
+
 MAX_CUBES = 2**24
 """Most cubes a search bins points into (a start table of 8 bytes a cube); a set spread wider
 (a far outlier) is searched with the KD-tree instead."""
@@ -14,8 +16,11 @@ def cube_grid(points: np.ndarray, cube: float) -> tuple[np.ndarray, np.ndarray] 
     """The origin (3,) float64 and the cubes per axis (3,) int64 of cubes of ``cube`` metres
     from the minimum bound of (N, 3) points; None when there would be more than
     :data:`MAX_CUBES` (or no point is finite)."""
-    lo = points.min(axis=0) if len(points) else np.zeros(3)
-    span = np.floor((points.max(axis=0) - lo) / cube) + 1 if len(points) else np.ones(3)
+    if len(points):
+        lo, hi = column_bounds(points)
+        span = np.floor((hi - lo) / cube) + 1
+    else:
+        lo, span = np.zeros(3), np.ones(3)
     if not np.all(np.isfinite(span)) or float(np.prod(span)) > MAX_CUBES:
         return None
     return lo.astype(np.float64), span.astype(np.int64)

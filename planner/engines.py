@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.bounds import column_bounds
 from planner.errors import ResourceLimitError
 from planner.kernels import decimal_kernels
 from planner.voxel_grid import VoxelGrid
@@ -57,8 +58,8 @@ def _sorted(orientation: np.ndarray, cell: np.ndarray, mask: np.ndarray) -> Cand
     fits in int64 (a fifth of a four-key lexsort's time), else the lexsort."""
     if orientation.size == 0:
         return Candidates(orientation, cell, mask)
-    low = cell.min(axis=0)
-    dims = [int(d) for d in cell.max(axis=0) - low + 1]
+    low, high = column_bounds(cell)
+    dims = [int(d) for d in high - low + 1]
     if int(orientation.max() + 1) * dims[0] * dims[1] * dims[2] < 2**62:
         rel = cell - low
         key = ((orientation * dims[0] + rel[:, 0]) * dims[1] + rel[:, 1]) * dims[2] + rel[:, 2]
@@ -180,8 +181,15 @@ def sparse_candidates(
 
     max_out = max_bytes // CANDIDATE_BYTES
     table = occ.table if occ.table is not None else np.zeros(0, dtype=bool)
-    mi, kl, anchor, bits, over = anchored_hits(
-        lin_o, np.ascontiguousarray(off_lin), table, occ.keys, min_cups, max_out
+    kl, cell, bits, over = anchored_hits(
+        lin_o,
+        np.ascontiguousarray(grid.occupied, dtype=np.int64),
+        np.ascontiguousarray(off_lin),
+        np.ascontiguousarray(offsets, dtype=np.int64),
+        table,
+        occ.keys,
+        min_cups,
+        max_out,
     )
     # Many-cup grippers can anchor several candidates per (cell, orientation): the output,
     # not only the work arrays, must stay within the budget.
@@ -195,11 +203,12 @@ def sparse_candidates(
         )
     if not kl.size:
         return Candidates.empty()
-    orientation, cell, mask = kl, grid.occupied[mi] - offsets[kl, anchor], bits
+    orientation, mask = kl, bits
     if same_domain:
         keep = _in_same_domain(cell, grid.shape)
         orientation, cell, mask = orientation[keep], cell[keep], mask[keep]
-    return _sorted(orientation, cell, mask)
+    # Already by orientation, then TCP cell (the kernel merges its runs).
+    return Candidates(orientation, cell, mask)
 
 
 def decode_decimal(values: np.ndarray, n_digits: int) -> np.ndarray:

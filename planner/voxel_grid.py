@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.bounds import column_bounds
 from planner.errors import ResourceLimitError
 
 MAX_GRID_CELLS = 2**62
@@ -62,8 +63,7 @@ class VoxelGrid:
         bounding box; ((0, 0, 0), (0, 0, 0)) when nothing is occupied."""
         if self.n_occupied == 0:
             return np.zeros(3, np.int64), (0, 0, 0)
-        lo = self.occupied.min(axis=0)
-        hi = self.occupied.max(axis=0)
+        lo, hi = column_bounds(self.occupied)
         sx, sy, sz = (int(v) for v in hi - lo + 1)
         return lo.astype(np.int64), (sx, sy, sz)
 
@@ -102,8 +102,7 @@ def voxelize(
             np.zeros(0, np.int64),
             np.zeros(0, np.int64),
         )
-    lo = points.min(axis=0)
-    hi = points.max(axis=0)
+    lo, hi = column_bounds(points)
     with np.errstate(over="ignore", invalid="ignore"):
         shape_f = np.floor((hi - lo) / voxel_size) + 1
     n_cells = float(np.prod(shape_f))
