@@ -303,6 +303,9 @@ def greedy_suppress(
     the 27 cubes around even where rounding puts it on a cube's face) from ``lo`` over
     ``dims``. Returns the kept rows in order."""
     n = order.size
+    # arccos(c) <= limit + 1e-9 as c >= cos(limit + 1e-9): one cosine per call instead of an
+    # arccos per close pair (the margin, 1.7e-10 in c at 10 deg, dwarfs either's rounding).
+    cos_limit = np.cos(limit + 1e-9) if limit + 1e-9 < np.pi else -np.inf
     head = np.full(dims[0] * dims[1] * dims[2], -1, np.int64)
     nxt = np.full(positions.shape[0], -1, np.int64)
     kept = np.empty(n, np.int64)
@@ -327,8 +330,7 @@ def greedy_suppress(
                             for i in range(3):
                                 for j in range(3):
                                     tr += rotations[a, i, j] * rotations[b, i, j]
-                            cos = min(max((tr - 1.0) / 2.0, -1.0), 1.0)
-                            folded = np.arccos(cos) <= limit + 1e-9
+                            folded = (tr - 1.0) / 2.0 >= cos_limit
                         a = nxt[a]
                     if folded:
                         break
