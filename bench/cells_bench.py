@@ -138,6 +138,7 @@ def main() -> int:
         lat: list[float] = []
         sent = [0]
         lost = [0]
+        why: list[str] = []
         done_at: list[float] = []
         stop = threading.Event()
         kill_at = [0.0]
@@ -162,12 +163,14 @@ def main() -> int:
                 t_send = time.time()
                 try:
                     r = c.plan(frame_id=fid, gripper=args.gripper, timeout=1.0, retries=4)
-                except Exception:
+                except Exception as exc:
                     lost[0] += 1
+                    why.append(f"{type(exc).__name__}: {exc}")
                     continue
                 now = time.time()
                 if not r.get("ok"):
                     lost[0] += 1
+                    why.append(f"ok false: {r.get('reason')}")
                     continue
                 lat.append((now - ts) * 1000)
                 done_at.append(now)
@@ -193,6 +196,8 @@ def main() -> int:
             f"{len(lat) / dur:.1f} plans/s; requests {sent[0]}, answered {len(lat)}, "
             f"lost {lost[0]}"
         )
+        for line in why[:5]:
+            print(f"  not answered: {line}")
         if args.workers > 1:
             worst = max(failover) if failover else 0.0
             print(

@@ -3,6 +3,22 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
+
+
+class _Key:
+    """A key expression below the cell's prefix, read as an attribute of :class:`Keys`
+    (``Keys("a").arm_cmd == "multicup/a/arm/cmd"``): one line per key instead of a property
+    each."""
+
+    def __init__(self, tail: str, doc: str = "") -> None:
+        self.tail = tail
+        self.__doc__ = doc or f"``multicup/<cell>/{tail}``."
+
+    def __get__(self, keys: Any, owner: type | None = None) -> str:
+        if keys is None:
+            return f"multicup/<cell>/{self.tail}"
+        return f"{keys.prefix}/{self.tail}"
 
 
 @dataclass(frozen=True)
@@ -11,47 +27,25 @@ class Keys:
 
     cell: str
 
+    arm_cmd = _Key("arm/cmd")
+    valve_cmd = _Key("valve/cmd")
+    arm_state = _Key("arm/state")
+    valve_state = _Key("valve/state")
+    estop = _Key("estop")
+    camera_depth = _Key("camera/depth", "Depth frames, binary (:mod:`robot_bridge.frames`).")
+    camera_info = _Key(
+        "camera/info", "The newest frame's id and time, JSON (small, for who needs no pixels)."
+    )
+    planner_plan = _Key(
+        "planner/plan", "The planner service's queryable (:mod:`robot_bridge.planner_service`)."
+    )
+
     @property
     def prefix(self) -> str:
         return f"multicup/{self.cell}"
 
-    @property
-    def arm_cmd(self) -> str:
-        return f"{self.prefix}/arm/cmd"
-
-    @property
-    def valve_cmd(self) -> str:
-        return f"{self.prefix}/valve/cmd"
-
-    @property
-    def arm_state(self) -> str:
-        return f"{self.prefix}/arm/state"
-
-    @property
-    def valve_state(self) -> str:
-        return f"{self.prefix}/valve/state"
-
-    @property
-    def estop(self) -> str:
-        return f"{self.prefix}/estop"
-
     def alive(self, who: str) -> str:
         return f"{self.prefix}/alive/{who}"
-
-    @property
-    def camera_depth(self) -> str:
-        """Depth frames, binary (:mod:`robot_bridge.frames`)."""
-        return f"{self.prefix}/camera/depth"
-
-    @property
-    def camera_info(self) -> str:
-        """The newest frame's id and time, JSON (small, for who needs no pixels)."""
-        return f"{self.prefix}/camera/info"
-
-    @property
-    def planner_plan(self) -> str:
-        """The planner service's queryable (:mod:`robot_bridge.planner_service`)."""
-        return f"{self.prefix}/planner/plan"
 
     def alive_planner(self, worker: str) -> str:
         return f"{self.prefix}/alive/planner/{worker}"
