@@ -7,9 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.bounds import column_bounds
 from planner.config import PlannerConfig
 from planner.points import AffordablePoints
+from planner.short_axes import column_bounds
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.bounds import column_bounds
+from planner.short_axes import column_bounds
 
 MAX_CUBES = 2**24
 """Most cubes a search bins points into (a start table of 8 bytes a cube); a set spread wider

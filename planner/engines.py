@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.bounds import column_bounds
 from planner.errors import ResourceLimitError
 from planner.kernels import decimal_kernels
+from planner.short_axes import column_bounds
 from planner.voxel_grid import VoxelGrid
 
 DECIMAL_GROUP = 6

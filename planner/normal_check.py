@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from planner.bucket_order import bucket_order
 from planner.cube_grid import cube_grid, cube_keys
 from planner.engines import Candidates
 
@@ -204,9 +205,7 @@ def _bin(points: np.ndarray, cell: float) -> PointBins | None:
         return None
     lo, dims = grid
     key = cube_keys(points, lo, dims, cell)
-    order = np.argsort(key, kind="stable").astype(np.int64)
-    counts = np.bincount(key, minlength=int(np.prod(dims)))
-    starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    order, starts = bucket_order(key, int(np.prod(dims)))
     return PointBins(
         np.ascontiguousarray(points[order], dtype=np.float64), order, starts, lo, dims, cell
     )

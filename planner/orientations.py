@@ -14,6 +14,7 @@ from functools import lru_cache
 import numpy as np
 
 from planner.config import PlannerConfig
+from planner.short_axes import lengths
 
 
 def rotation(phi: np.ndarray, theta: np.ndarray, gamma: np.ndarray) -> np.ndarray:
@@ -114,6 +115,17 @@ def yaw_symmetry(cup_positions: np.ndarray, n_yaw: int, tol: float = 1e-6) -> in
     return n_yaw
 
 
+def _yaw_period(cup_positions: np.ndarray, n_yaw: int) -> int:
+    """:func:`yaw_symmetry`, remembered per layout (a gripper is planned with again and again)."""
+    c = np.ascontiguousarray(cup_positions, dtype=np.float64)
+    return _yaw_period_of(c.tobytes(), c.shape[0], n_yaw)
+
+
+@lru_cache(maxsize=64)
+def _yaw_period_of(layout: bytes, n_cups: int, n_yaw: int) -> int:
+    return yaw_symmetry(np.frombuffer(layout, dtype=np.float64).reshape(n_cups, 3), n_yaw)
+
+
 @dataclass(frozen=True)
 class Orientations:
     """Sampled gripper orientations.
@@ -154,7 +166,7 @@ def entry_keys(normals: np.ndarray, config: PlannerConfig) -> tuple[np.ndarray, 
     Returns (keys (N,) int64, count of points out of range).
     """
     lat = lattice(config.angle_step_deg, config.theta_max_deg)
-    known = np.linalg.norm(normals, axis=1) > 0.5
+    known = lengths(normals) > 0.5
     phi, theta = direction_angles(-normals)
     theta_bin = np.rint(theta / lat.step).astype(np.int64)
     phi_bin = np.mod(np.rint(phi / (2 * np.pi / lat.n_phi)).astype(np.int64), lat.n_phi)
@@ -171,7 +183,7 @@ def sample_orientations(
     keys, n_out = entry_keys(normals, config)
     keys = keys[keys >= 0]
     n_yaw = max(1, round(360.0 / config.angle_step_deg))
-    period = yaw_symmetry(cup_positions, n_yaw) if config.drop_symmetric_yaws else n_yaw
+    period = _yaw_period(cup_positions, n_yaw) if config.drop_symmetric_yaws else n_yaw
     if keys.size == 0:
         empty = np.zeros(0)
         return Orientations(

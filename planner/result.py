@@ -10,6 +10,7 @@ from typing import Any, Literal
 import numpy as np
 
 from planner.gripper import Gripper
+from planner.short_axes import lengths
 
 GraspKind = Literal["multi", "single"]
 
@@ -281,15 +282,9 @@ class PlanResult:
         }
 
 
-def _norm3(v: np.ndarray) -> np.ndarray:
-    """Lengths of (..., 3) vectors, as ``np.linalg.norm(v, axis=-1)`` sums them, written out:
-    numpy reduces a three-long axis a few values at a time (0.4 ms for 17k vectors)."""
-    return np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2])
-
-
 def angle_between_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angle, degrees, between (..., 3) vectors (not necessarily unit)."""
-    na, nb = _norm3(a), _norm3(b)
+    na, nb = lengths(a), lengths(b)
     cos = np.einsum("...i,...i->...", a, b) / np.maximum(na * nb, 1e-12)
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 

@@ -13,12 +13,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.bounds import column_bounds
 from planner.errors import ResourceLimitError
+from planner.short_axes import column_bounds
 
 MAX_GRID_CELLS = 2**62
 """The points' bounding box may span at most this many cells (cell keys are exact int64);
 at 5 mm that is a cube of about 8 km, far beyond any depth image that passes validation."""
+
+
+DENSE_COUNT_CELLS = 2**22
+"""Grids of at most this many cells count their points in a dense array (32 MiB at most);
+larger ones (a far outlier) sort the cell keys instead."""
 
 
 @dataclass(frozen=True)
@@ -117,7 +122,13 @@ def voxelize(
     # The maximum point lands exactly on floor((max-min)/l); rounding can push it one past.
     np.minimum(idx, np.array(shape) - 1, out=idx)
     lin = (idx[:, 0] * shape[1] + idx[:, 1]) * shape[2] + idx[:, 2]
-    cells, counts = np.unique(lin, return_counts=True)
+    if n_cells <= DENSE_COUNT_CELLS:
+        # The same sorted cells and counts as np.unique, by counting (a fifth of its time).
+        per_cell = np.bincount(lin, minlength=int(n_cells))
+        cells = np.flatnonzero(per_cell)
+        counts = per_cell[cells]
+    else:
+        cells, counts = np.unique(lin, return_counts=True)
     keep = counts > min_points
     occ = np.stack(np.unravel_index(cells[keep], shape), axis=1).astype(np.int64)
     return VoxelGrid(

@@ -1,0 +1,25 @@
+"""Reductions over the short axis of tall (N, 3) arrays, written out column by column.
+
+numpy reduces a C-ordered (N, 3) array along either axis a few values at a time: bounds along
+axis 0 took 0.6 ms for the real scene's 17k points, where three reductions of the strided
+columns take 0.03 ms, and lengths along axis 1 0.4 ms. The planner took such bounds, lengths
+and sums a dozen times a plan (5 ms of the real scene's 40 with two cups). The results are
+numpy's, bit for bit (the same operations in the same order).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def column_bounds(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, d) array with N >= 1 -> its (d,) column minima and maxima, in ``a``'s dtype (NaN
+    propagates as in ``a.min(axis=0)``)."""
+    lo = np.array([a[:, j].min() for j in range(a.shape[1])], dtype=a.dtype)
+    hi = np.array([a[:, j].max() for j in range(a.shape[1])], dtype=a.dtype)
+    return lo, hi
+
+
+def lengths(v: np.ndarray) -> np.ndarray:
+    """Lengths of (..., 3) vectors, as ``np.linalg.norm(v, axis=-1)`` sums them."""
+    return np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2])

@@ -1,0 +1,50 @@
+"""The written-out reductions and the counting sort answer as the numpy calls they replace,
+bit for bit: on random arrays, with NaN, ties and empty buckets."""
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from planner.bucket_order import bucket_order
+from planner.short_axes import column_bounds, lengths
+from planner.voxel_grid import voxelize
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(1, 300), seed=st.integers(0, 2**31 - 1), nan=st.booleans())
+def test_column_bounds_and_lengths_are_numpys(n: int, seed: int, nan: bool) -> None:
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(n, 3)) * 10.0 ** rng.integers(-6, 6)
+    if nan:
+        a[rng.integers(0, n), rng.integers(0, 3)] = np.nan
+    lo, hi = column_bounds(a)
+    assert np.array_equal(lo, a.min(axis=0), equal_nan=True)
+    assert np.array_equal(hi, a.max(axis=0), equal_nan=True)
+    assert np.array_equal(lengths(a), np.linalg.norm(a, axis=-1), equal_nan=True)
+    ints = rng.integers(-50, 50, size=(n, 3))
+    ilo, ihi = column_bounds(ints)
+    assert ilo.dtype == ints.dtype and np.array_equal(ilo, ints.min(axis=0))
+    assert np.array_equal(ihi, ints.max(axis=0))
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(0, 500), buckets=st.integers(1, 40), seed=st.integers(0, 2**31 - 1))
+def test_bucket_order_is_the_stable_argsort(n: int, buckets: int, seed: int) -> None:
+    keys = np.random.default_rng(seed).integers(0, buckets, size=n).astype(np.int64)
+    order, starts = bucket_order(keys, buckets)
+    assert np.array_equal(order, np.argsort(keys, kind="stable"))
+    counts = np.bincount(keys, minlength=buckets)
+    assert np.array_equal(starts, np.concatenate([[0], np.cumsum(counts)]))
+
+
+def test_counted_and_sorted_voxel_grids_agree(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The dense count (small grids) and the sort of cell keys (large ones) give one grid."""
+    import planner.voxel_grid as vg
+
+    pts = np.random.default_rng(3).uniform(0, 0.2, size=(5000, 3))
+    counted = voxelize(pts, 0.005, 2)
+    monkeypatch.setattr(vg, "DENSE_COUNT_CELLS", 0)
+    sorted_ = voxelize(pts, 0.005, 2)
+    assert np.array_equal(counted.occupied, sorted_.occupied)
+    assert np.array_equal(counted.counts, sorted_.counts)
+    assert counted.largest_cell_points == sorted_.largest_cell_points
