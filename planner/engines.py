@@ -14,6 +14,7 @@ Both engines return the same :class:`Candidates`: every (orientation, TCP cell) 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -176,21 +177,26 @@ def sparse_candidates(
     lin_o = (rel + 2 * h) @ strides
     work = grid.n_occupied * min(n_orient, 4096) * 8 * 6
     occ = _Occupancy(lin_o, n_cells, n_cells <= _table_limit(work, max_bytes))
-    off_lin = offsets @ strides  # (K, n)
-    from planner.compiled import anchored_hits
-
     max_out = max_bytes // CANDIDATE_BYTES
     table = occ.table if occ.table is not None else np.zeros(0, dtype=bool)
-    kl, cell, bits, over = anchored_hits(
+    search = _Search(
         lin_o,
         np.ascontiguousarray(grid.occupied, dtype=np.int64),
-        np.ascontiguousarray(off_lin),
-        np.ascontiguousarray(offsets, dtype=np.int64),
+        strides,
         table,
         occ.keys,
         min_cups,
         max_out,
     )
+    # Orientations whose cups sit alike relative to cup 0, once rounded to cells, have the
+    # same hits shifted by cup 0's offset: each such layout is searched once (two cups on the
+    # real scene: 1152 orientations, 174 layouts; the 16-cup array has none alike).
+    rel = offsets - offsets[:, :1]
+    first, layout_of = _layouts(rel, h)
+    if len(first) == n_orient:
+        kl, cell, bits, over = search(offsets)
+    else:
+        kl, cell, bits, over = _per_orientation(search(rel[first]), layout_of, offsets, max_out)
     # Many-cup grippers can anchor several candidates per (cell, orientation): the output,
     # not only the work arrays, must stay within the budget.
     if over:
@@ -209,6 +215,80 @@ def sparse_candidates(
         orientation, cell, mask = orientation[keep], cell[keep], mask[keep]
     # Already by orientation, then TCP cell (the kernel merges its runs).
     return Candidates(orientation, cell, mask)
+
+
+def _layouts(rel: np.ndarray, h: int) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct rows of (K, n, 3) cup offsets relative to cup 0 (each component within
+    [-2h, 2h]): one orientation of each, and each orientation's layout. As one int64 key per
+    row when it fits (a sort of K integers; numpy's row-wise unique sorts void records, 1.4 ms
+    for 1152 orientations); beyond that (many cups) every orientation is its own layout."""
+    k, n, _ = rel.shape
+    base = 4 * h + 1
+    if (n - 1) * 3 * math.log2(base) < 62:
+        digits = (rel[:, 1:].reshape(k, -1) + 2 * h).astype(np.int64)
+        key = np.zeros(k, np.int64)
+        for col in range(digits.shape[1]):
+            key = key * base + digits[:, col]
+        _, first, layout_of = np.unique(key, return_index=True, return_inverse=True)
+    else:  # many cups: layouts are hardly ever alike, each orientation is its own
+        first = layout_of = np.arange(k, dtype=np.int64)
+    return first, layout_of.reshape(-1)
+
+
+class _Search:
+    """The compiled hit search (planner/compiled.py ``anchored_hits``) over one occupancy, for
+    a set of (K, n, 3) cup offsets."""
+
+    def __init__(
+        self,
+        lin_o: np.ndarray,
+        cells_o: np.ndarray,
+        strides: np.ndarray,
+        table: np.ndarray,
+        keys: np.ndarray,
+        min_cups: int,
+        max_out: int,
+    ) -> None:
+        self.lin_o, self.cells_o, self.strides = lin_o, cells_o, strides
+        self.table, self.keys, self.min_cups, self.max_out = table, keys, min_cups, max_out
+
+    def __call__(self, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        from planner.compiled import anchored_hits
+
+        offsets = np.ascontiguousarray(offsets, dtype=np.int64)
+        return anchored_hits(
+            self.lin_o,
+            self.cells_o,
+            np.ascontiguousarray(offsets @ self.strides),
+            offsets,
+            self.table,
+            self.keys,
+            self.min_cups,
+            self.max_out,
+        )
+
+
+def _per_orientation(
+    found: tuple[np.ndarray, np.ndarray, np.ndarray, bool],
+    layout_of: np.ndarray,
+    offsets: np.ndarray,
+    max_out: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """The hits of every orientation from those of its layout (cup 0 at the origin): the
+    layout's TCP cells less the orientation's cup-0 offset, in the layout's order (a shift
+    keeps the lexicographic order), orientation by orientation."""
+    ul, cell_u, bits_u, over = found
+    n_layouts = int(layout_of.max()) + 1
+    seg_len = np.bincount(ul, minlength=n_layouts)
+    seg_start = np.concatenate([[0], np.cumsum(seg_len)[:-1]])
+    lens = seg_len[layout_of]
+    total = int(lens.sum())
+    if over or total > max_out:
+        return ul[:0], cell_u[:0], bits_u[:0], True
+    orientation = np.repeat(np.arange(len(layout_of), dtype=np.int64), lens)
+    out_start = np.cumsum(lens) - lens
+    idx = np.arange(total, dtype=np.int64) + np.repeat(seg_start[layout_of] - out_start, lens)
+    return orientation, cell_u[idx] - offsets[orientation, 0], bits_u[idx], False
 
 
 def decode_decimal(values: np.ndarray, n_digits: int) -> np.ndarray:

@@ -96,6 +96,36 @@ def test_engines_agree_on_random_grids(name, shape, density, n_orient, min_cups,
     assert same(s_same, dense_candidates(grid, off, h, m, same_domain=True))
 
 
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    name=st.sampled_from(["two_cup", "four_cup"]),
+    min_cups=st.integers(2, 4),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_orientations_with_one_layout_share_its_search(name, min_cups, seed) -> None:  # type: ignore[no-untyped-def]
+    """The sparse engine searches each layout of cups relative to cup 0 once and shifts its
+    hits per orientation: orientations that repeat a layout at other cup-0 offsets (as yaw
+    steps do once rounded to cells) still get exactly their own hits, in order."""
+    gripper = Gripper.load(name)
+    rng = np.random.default_rng(seed)
+    shape = (8, 8, 4)
+    grid = grid_from(np.argwhere(rng.random(shape) < 0.35), shape, 0.005)
+    h = half_size(gripper, 0.005)
+    base = kernel_offsets(
+        rotation(rng.uniform(0, 6.3, 3), rng.uniform(0, 1.0, 3), rng.uniform(0, 6.3, 3)),
+        gripper.cup_positions,
+        0.005,
+    )
+    # Each layout again with cup 0 moved by up to a cell, every offset kept within h.
+    shifts = rng.integers(-1, 2, size=(6, 1, 3))
+    again = np.clip(base[rng.integers(0, 3, 6)] + shifts, -h, h)
+    off = np.concatenate([base, again, base[:1]])[rng.permutation(10)]
+    m = min(min_cups, gripper.n_cups)
+    s = sparse_candidates(grid, off, h, m)
+    assert same(s, dense_candidates(grid, off, h, m, chunk=4))
+    assert as_set(s) == brute_force(grid, off, h, m)
+
+
 def test_padded_domain_finds_tcp_outside_the_points(four_cup: Gripper) -> None:
     """Two cups of a square gripper on two objects in a row put the TCP beside the row, outside
     the grid of the affordable points: the padded domain finds it, the paper's output does not."""
