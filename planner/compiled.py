@@ -284,6 +284,20 @@ def nearest_checks(
     return contact, ok, checked, alive, no_contact
 
 
+NEIGHBOURS = np.array(
+    [(0, 0, 0)]
+    + [
+        (x, y, z)
+        for x in (-1, 0, 1)
+        for y in (-1, 0, 1)
+        for z in (-1, 0, 1)
+        if (x, y, z) != (0, 0, 0)
+    ],
+    dtype=np.int64,
+)
+"""The 27 cube offsets around a cube, its own first."""
+
+
 @njit(cache=True)
 def greedy_suppress(
     order: np.ndarray,
@@ -317,25 +331,26 @@ def greedy_suppress(
         g1 = int(np.floor((positions[b, 1] - lo[1]) / cube))
         g2 = int(np.floor((positions[b, 2] - lo[2]) / cube))
         folded = False
-        for x in range(max(g0 - 1, 0), min(g0 + 2, dims[0])):
-            for y in range(max(g1 - 1, 0), min(g1 + 2, dims[1])):
-                for z in range(max(g2 - 1, 0), min(g2 + 2, dims[2])):
-                    a = head[(x * dims[1] + y) * dims[2] + z]
-                    while a >= 0 and not folded:
-                        dx = positions[a, 0] - positions[b, 0]
-                        dy = positions[a, 1] - positions[b, 1]
-                        dz = positions[a, 2] - positions[b, 2]
-                        if dx * dx + dy * dy + dz * dz <= r2:
-                            tr = 0.0
-                            for i in range(3):
-                                for j in range(3):
-                                    tr += rotations[a, i, j] * rotations[b, i, j]
-                            folded = (tr - 1.0) / 2.0 >= cos_limit
-                        a = nxt[a]
-                    if folded:
+        # The grasp's own cube first: most grasps fold into a kept one beside them, and which
+        # kept grasp folds it does not matter, only whether one does.
+        for o in range(27):
+            x, y, z = g0 + NEIGHBOURS[o, 0], g1 + NEIGHBOURS[o, 1], g2 + NEIGHBOURS[o, 2]
+            if x < 0 or y < 0 or z < 0 or x >= dims[0] or y >= dims[1] or z >= dims[2]:
+                continue
+            a = head[(x * dims[1] + y) * dims[2] + z]
+            while a >= 0:
+                dx = positions[a, 0] - positions[b, 0]
+                dy = positions[a, 1] - positions[b, 1]
+                dz = positions[a, 2] - positions[b, 2]
+                if dx * dx + dy * dy + dz * dz <= r2:
+                    tr = 0.0
+                    for i in range(3):
+                        for j in range(3):
+                            tr += rotations[a, i, j] * rotations[b, i, j]
+                    if (tr - 1.0) / 2.0 >= cos_limit:
+                        folded = True
                         break
-                if folded:
-                    break
+                a = nxt[a]
             if folded:
                 break
         if folded:

@@ -24,6 +24,19 @@ def _pixel(p: np.ndarray, K: np.ndarray, h: int, w: int) -> tuple[int, int]:
 
 
 @njit(cache=True)
+def pixel_values(points: np.ndarray, img: np.ndarray, K: np.ndarray, fill: float) -> np.ndarray:
+    """The value of the (h, w) ``img`` at the pixel each of the (P, 3) points projects to
+    (:func:`_pixel`), as float64; ``fill`` off the image or behind the camera. planner/ranking.py
+    ``_lookup`` did this with a dozen (P,) temporaries."""
+    h, w = img.shape
+    out = np.empty(points.shape[0])
+    for i in range(points.shape[0]):
+        row, col = _pixel(points[i], K, h, w)
+        out[i] = fill if row < 0 else np.float64(img[row, col])
+    return out
+
+
+@njit(cache=True)
 def object_scores(
     centers: np.ndarray,
     lab: np.ndarray,

@@ -15,7 +15,17 @@ from planner.result import rotation_angle
 
 
 def _lookup(img: np.ndarray, points: np.ndarray, K: np.ndarray, fill: float) -> np.ndarray:
-    """Value of ``img`` at the pixel each (..., 3) point projects to; ``fill`` outside."""
+    """Value of ``img`` at the pixel each (..., 3) point projects to (rounded as np.rint);
+    ``fill`` outside the image or behind the camera."""
+    from planner.compiled_scores import pixel_values
+
+    flat = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+    out = pixel_values(flat, img, np.asarray(K, dtype=np.float64), float(fill))
+    return out.reshape(points.shape[:-1])
+
+
+def _lookup_numpy(img: np.ndarray, points: np.ndarray, K: np.ndarray, fill: float) -> np.ndarray:
+    """:func:`_lookup` in numpy, the reference the tests compare it with."""
     uv = project(points, K)
     u = np.rint(np.nan_to_num(uv[..., 0], nan=-1.0)).astype(np.int64)
     v = np.rint(np.nan_to_num(uv[..., 1], nan=-1.0)).astype(np.int64)

@@ -142,3 +142,21 @@ def test_evaluate_matches_a_per_candidate_reference() -> None:
         assert scores[c, 0] == pytest.approx(1 - np.mean(d), abs=1e-12)
         assert scores[c, 1] == pytest.approx(1 - np.var(d), abs=1e-12)
         assert scores[c, 2] == pytest.approx(np.mean(jo) if jo else 0.0, abs=1e-9)
+
+
+def test_the_compiled_pixel_lookup_is_the_numpy_one() -> None:
+    """Points in front, behind, off the image, on pixel edges (half-way rounding) and NaN."""
+    from planner.ranking import _lookup, _lookup_numpy
+
+    rng = np.random.default_rng(11)
+    K = np.array([[600.0, 0.5, 320.0], [0.0, 610.0, 240.0], [0.0, 0.0, 1.0]])
+    img = rng.integers(0, 9, size=(48, 64)).astype(np.int32)
+    pts = rng.uniform([-0.4, -0.3, -0.1], [0.4, 0.3, 1.0], size=(500, 2, 3))
+    pts[::7, 0, 2] = np.nan
+    pts[::11, 1] = [0.0, 0.0, 1e-12]
+    # Exactly half-way between pixel centres: np.rint rounds half to even.
+    pts[::13, 0] = [(10.5 - 320.0) / 600.0, (7.5 - 240.0) / 610.0, 1.0]
+    small = np.array([[60.0, 0.0, 32.0], [0.0, 61.0, 24.0], [0.0, 0.0, 1.0]])
+    for k in (K, small):
+        for fill in (0.0, -1.0):
+            assert np.array_equal(_lookup(img, pts, k, fill), _lookup_numpy(img, pts, k, fill))
