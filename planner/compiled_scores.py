@@ -37,6 +37,23 @@ def pixel_values(points: np.ndarray, img: np.ndarray, K: np.ndarray, fill: float
 
 
 @njit(cache=True)
+def contact_normal_sums(contact: np.ndarray, active: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """(C, n) contact point of each cup, (C, n) active cups, (N, 3) normals -> (C, 3) sum over
+    each candidate's cups of its active cups' contact normals, cup by cup from cup 0 as numpy
+    adds the (C, n, 3) array of them (0 for an inactive cup), without building that array (it
+    took 0.24 s for the 16-cup array's 358k candidates on a bin)."""
+    n_c, n_cups = contact.shape
+    out = np.zeros((n_c, 3))
+    for r in range(n_c):
+        for d in range(3):
+            acc = normals[max(contact[r, 0], 0), d] if active[r, 0] else 0.0
+            for i in range(1, n_cups):
+                acc += normals[max(contact[r, i], 0), d] if active[r, i] else 0.0
+            out[r, d] = acc
+    return out
+
+
+@njit(cache=True)
 def object_scores(
     centers: np.ndarray,
     lab: np.ndarray,

@@ -304,12 +304,13 @@ def _rank_multi(
     active = ((c.mask[:, None] >> np.arange(gripper.n_cups)) & 1).astype(bool)
     n_obj, scores = evaluate(centers, active, clusters, ctx.scene.K)
     # Mean contact normal over the active cups, for the tie-break "square to the surface".
-    normals = np.where(active[..., None], pts.normals[np.maximum(checked.contact, 0)], 0.0)
-    # Sums over the short axes, term by term: numpy's axis reductions of a (C, n, 3) array run
-    # a few values at a time and took 5 ms a plan on a bin (the same sums, in the same order).
-    total = normals[:, 0].copy()
-    for i in range(1, gripper.n_cups):
-        total += normals[:, i]
+    from planner.compiled_scores import contact_normal_sums
+
+    total = contact_normal_sums(
+        np.ascontiguousarray(checked.contact, dtype=np.int64),
+        np.ascontiguousarray(active),
+        np.ascontiguousarray(pts.normals, dtype=np.float64),
+    )
     err = angle_between_deg(rot[:, :, 2], -total)
     order = sort_order(n_obj, scores[:, 0] + scores[:, 1] + scores[:, 2], err, cfg.score_tie_tol)
     folded = 0

@@ -106,9 +106,19 @@ def sort_order(
     """
     if score.size == 0:
         return np.zeros(0, dtype=np.int64)
-    best = np.full(int(n_obj.max()) + 1, -np.inf)
+    top = int(n_obj.max())
+    best = np.full(top + 1, -np.inf)
     np.maximum.at(best, n_obj, score)
     band = np.floor((best[n_obj] - score) / tie_tol + 1e-9) if tie_tol > 0 else -score
+    if tie_tol > 0 and int(n_obj.min()) >= 0 and np.all(np.isfinite(band)):
+        # (n_obj, band) as one small integer, sorted last by numpy's radix sort (16-bit
+        # keys): the lexsort's order with two float sorts instead of four keys' sorts
+        # (0.13 -> 0.07 s for 358k candidates).
+        span = int(band.max()) + 1
+        if (top + 1) * span < 2**15:
+            group = ((top - n_obj) * span + band.astype(np.int64)).astype(np.int16)
+            within = np.lexsort((-score, approach_error_deg))
+            return within[np.argsort(group[within], kind="stable")]
     return np.lexsort((-score, approach_error_deg, band, -n_obj))
 
 

@@ -160,3 +160,20 @@ def test_the_compiled_pixel_lookup_is_the_numpy_one() -> None:
     for k in (K, small):
         for fill in (0.0, -1.0):
             assert np.array_equal(_lookup(img, pts, k, fill), _lookup_numpy(img, pts, k, fill))
+
+
+def test_sort_order_is_the_four_key_lexsort() -> None:
+    """The grouped sort (n_obj and band as one small integer) orders exactly as the plain
+    lexsort of the four keys, ties in every key included."""
+    rng = np.random.default_rng(5)
+    for trial in range(60):
+        n = int(rng.integers(1, 400))
+        n_obj = rng.integers(0, 5, n)
+        score = np.round(rng.uniform(0, 3, n), int(rng.integers(1, 4)))
+        err = np.round(rng.uniform(0, 20, n), int(rng.integers(0, 2)))
+        tol = [0.05, 0.3, 1e-6][trial % 3]
+        best = np.full(int(n_obj.max()) + 1, -np.inf)
+        np.maximum.at(best, n_obj, score)
+        band = np.floor((best[n_obj] - score) / tol + 1e-9)
+        expected = np.lexsort((-score, err, band, -n_obj))
+        assert np.array_equal(sort_order(n_obj, score, err, tol), expected)
