@@ -140,6 +140,7 @@ def main() -> int:
         lost = [0]
         why: list[str] = []
         done_at: list[float] = []
+        spans: list[tuple[float, float, float]] = []  # (sent, answered, frame-to-plan ms)
         stop = threading.Event()
         kill_at = [0.0]
         failover: list[float] = []
@@ -174,6 +175,7 @@ def main() -> int:
                     continue
                 lat.append((now - ts) * 1000)
                 done_at.append(now)
+                spans.append((t_send, now, (now - ts) * 1000))
                 if kill_at[0] and t_send <= kill_at[0] <= now:
                     failover.append(now - kill_at[0])
             s.close()
@@ -199,6 +201,16 @@ def main() -> int:
         for line in why[:5]:
             print(f"  not answered: {line}")
         if args.workers > 1:
+            # The sustained load with every worker is the phase before the kill; after it, the
+            # remaining workers carry it all (with 2 workers on 2 cores, one core's worth).
+            before = [ms for t0, t1, ms in spans if t1 < kill_at[0]]
+            after = [ms for t0, t1, ms in spans if t0 > kill_at[0] + 2.0]
+            print(
+                f"  with {args.workers} workers (answered before the kill, {len(before)}): "
+                f"p50 {pct(before, 50):.0f} ms, p99 {pct(before, 99):.0f} ms; with "
+                f"{args.workers - 1} (sent 2 s after it, {len(after)}): p50 {pct(after, 50):.0f} "
+                f"ms, p99 {pct(after, 99):.0f} ms"
+            )
             worst = max(failover) if failover else 0.0
             print(
                 f"worker w1 killed at {kill_at[0] - t_start:.1f} s: {len(failover)} requests "

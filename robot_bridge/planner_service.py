@@ -1,7 +1,8 @@
 """The planner as a service on the cell's Zenoh network: workers answer ``plan_request``
 queries on ``multicup/<cell>/planner/plan`` with a ``plan_reply`` (the schema is in
 :mod:`robot_bridge.plan_messages`, the shared request record in :mod:`robot_bridge.plan_record`;
-their names are re-exported here).
+their names are re-exported here, as is :class:`PlannerClient` from
+:mod:`robot_bridge.planner_client`).
 
 Exactly once: a worker claims a request id in a record shared by the cell's workers (SQLite in
 the state directory) before planning, and stores the reply; a repeat is answered from the
@@ -16,6 +17,7 @@ to fail over to the next one on a timeout.
 
 from __future__ import annotations
 
+import collections
 import json
 import queue
 import threading
@@ -24,10 +26,9 @@ from pathlib import Path
 from typing import Any
 
 from robot_bridge.cell_config import CellConfig
-from robot_bridge.errors import BridgeError, MessageError
+from robot_bridge.errors import MessageError
 from robot_bridge.frames import DepthFrame, FrameError, decode_frame, decode_header
 from robot_bridge.keys import Keys
-from robot_bridge.messages import new_id
 from robot_bridge.plan_messages import (
     MAX_GRASPS,
     PlanRequest,
@@ -36,6 +37,7 @@ from robot_bridge.plan_messages import (
     error_reply,
 )
 from robot_bridge.plan_record import PlanRecord, record_path
+from robot_bridge.planner_client import PlannerClient
 from robot_bridge.sqlite_store import undeclare_all
 from robot_bridge.zenoh_session import open_session
 
@@ -54,6 +56,8 @@ __all__ = [
 
 FRAMES_KEPT = 8
 """Frames a worker keeps per cell, newest last, for requests that name one."""
+FRAME_WAIT_S = 0.5
+"""Seconds a request naming a frame not seen yet waits for it to arrive."""
 CONFIGS_KEPT = 32
 """Distinct validated config overrides a worker keeps (the oldest goes first)."""
 
@@ -84,6 +88,8 @@ class PlannerWorker:
         self._frames: dict[tuple[str, str], bytes] = {}
         self._order: dict[str, list[str]] = {c: [] for c in self.cells}
         self._lock = threading.Lock()
+        self._arrived = threading.Condition(self._lock)
+        self._evicted: collections.deque[tuple[str, str]] = collections.deque(maxlen=4096)
         self._ready: dict[str, tuple[str, DepthFrame, Any]] = {}  # cell: newest, decoded
         self._grippers: dict[str, Any] = {}
         self._configs: dict[str, Any] = {}
@@ -122,7 +128,10 @@ class PlannerWorker:
             self._frames[(cell, fid)] = raw
             order.append(fid)
             while len(order) > FRAMES_KEPT:
-                self._frames.pop((cell, order.pop(0)), None)
+                old = (cell, order.pop(0))
+                self._frames.pop(old, None)
+                self._evicted.append(old)
+            self._arrived.notify_all()
         # The newest frame is decoded now, while no request waits for it (0.7 ms of a live
         # request's round trip otherwise); older ones are decoded when asked for.
         try:
@@ -158,7 +167,7 @@ class PlannerWorker:
             ready = self._ready.get(cell)
         if ready is not None and ready[0] == fid:
             return ready[1], ready[2]
-        raw = self.frame_bytes(fid, cell)
+        raw = self._arriving(cell, fid)
         if raw is None:
             raise UnknownFrameError(
                 f"frame {frame_id!r}: not seen by worker {self.name} (it keeps the last "
@@ -168,20 +177,49 @@ class PlannerWorker:
         frame = decode_frame(raw)
         return frame, scene_from_frame(frame)
 
+    def _arriving(self, cell: str, fid: str) -> bytes | None:
+        """The bytes of frame ``fid``, waiting up to :data:`FRAME_WAIT_S` for one the worker
+        has not seen yet: the camera's small frame notice can overtake the 0.9 MB frame through
+        the routers, and a client asking at once reached the worker first (one request of 224
+        in a 4-cell run). A frame already let go, or "" (no frame yet), is not waited for."""
+        end = time.monotonic() + FRAME_WAIT_S
+        with self._arrived:
+            while True:
+                raw = self._frames.get((cell, fid))
+                if raw is not None or not fid or (cell, fid) in self._evicted:
+                    return raw
+                left = end - time.monotonic()
+                if left <= 0 or self._closed.is_set():
+                    return None
+                self._arrived.wait(left)
+
     # -- requests ---------------------------------------------------------------------------
     def _on_query(self, query: Any) -> None:
         raw = query.payload.to_bytes() if query.payload is not None else b""
         att = query.attachment.to_bytes() if query.attachment is not None else None
-        self._queue.put((query, raw, att, self._cell_of(query.key_expr)))
+        cell = self._cell_of(query.key_expr)
+        self._queue.put((query, raw, att, cell, self.pinned_frame(raw, cell)))
+
+    def pinned_frame(self, raw: bytes, cell: str) -> bytes | None:
+        """The bytes of the frame a request names, taken when it arrives: behind a queue
+        (a killed worker's load on its survivor) the frame could leave the last
+        :data:`FRAMES_KEPT` before the request's turn, and a retried request was then refused
+        (one of 221 in a 4-cell run). None for "latest", an attached frame, a frame not held
+        or a malformed request (the planning path says why)."""
+        try:
+            fid = PlanRequest.parse(raw).frame_id
+        except MessageError:
+            return None
+        return None if fid == "latest" else self.frame_bytes(fid, cell)
 
     def _run(self) -> None:
         while not self._closed.is_set():
             try:
-                query, raw, att, cell = self._queue.get(timeout=0.1)
+                query, raw, att, cell, pinned = self._queue.get(timeout=0.1)
             except queue.Empty:
                 continue
             try:
-                text = self.answer_json(raw, att, cell)
+                text = self.answer_json(raw, att, cell, pinned)
             except Exception as exc:  # a worker bug still answers, never leaves a client hanging
                 why = f"internal error: {type(exc).__name__}: {exc}"
                 text = json.dumps(error_reply(None, why, self.name))
@@ -200,10 +238,15 @@ class PlannerWorker:
         return out
 
     def answer_json(
-        self, raw: bytes, attachment: bytes | None = None, cell: str | None = None
+        self,
+        raw: bytes,
+        attachment: bytes | None = None,
+        cell: str | None = None,
+        pinned: bytes | None = None,
     ) -> str:
         """:meth:`answer` as the JSON text that is sent; a plan's reply is serialised once,
-        and the record stores that same text."""
+        and the record stores that same text. ``pinned``: the named frame's bytes as held when
+        the request arrived (:meth:`pinned_frame`), used if the worker no longer holds it."""
         cell = cell or self.cells[0]
         try:
             req = PlanRequest.parse(raw)
@@ -226,7 +269,7 @@ class PlannerWorker:
                 why = f"request {req.id!r} is still being planned by {owner}"
                 return json.dumps(error_reply(req.id, why, self.name))
             time.sleep(0.02)
-        text = json.dumps(self._plan(req, attachment, cell), allow_nan=False)
+        text = json.dumps(self._plan(req, attachment, cell, pinned), allow_nan=False)
         self.record.finish(req.id, text)
         self.planned.append(req.id)
         return text
@@ -238,7 +281,9 @@ class PlannerWorker:
         except Exception:
             return False
 
-    def _plan(self, req: PlanRequest, attachment: bytes | None, cell: str) -> dict[str, Any]:
+    def _plan(
+        self, req: PlanRequest, attachment: bytes | None, cell: str, pinned: bytes | None = None
+    ) -> dict[str, Any]:
         from planner import MulticupError, plan
         from robot_bridge.frames import scene_from_frame
 
@@ -248,7 +293,13 @@ class PlannerWorker:
                 frame = decode_frame(attachment)
                 scene = scene_from_frame(frame)
             else:
-                frame, scene = self._frame(cell, req.frame_id)
+                try:
+                    frame, scene = self._frame(cell, req.frame_id)
+                except UnknownFrameError:
+                    if pinned is None:
+                        raise
+                    frame = decode_frame(pinned)
+                    scene = scene_from_frame(frame)
             frame_id = frame.frame_id
             gripper = self._gripper(req.gripper)
             config = self._config(req.config)
@@ -310,101 +361,3 @@ class PlannerWorker:
         except Exception:
             pass
         self.record.close()
-
-
-class PlannerClient:
-    """Ask the cell's planner service for plans, retrying on a timeout with the same id."""
-
-    def __init__(self, session: Any, cell: str, balance: bool = True) -> None:
-        self.session = session
-        self.keys = Keys(cell)
-        self.balance = balance
-        self._next = 0
-        # The live workers as Zenoh's liveliness reports them (tokens appearing and going),
-        # so that a request does not first ask the routers who is alive (0.4 ms a plan).
-        self._prefix = self.keys.alive_planner("")
-        self._live: set[str] = set()
-        self._live_lock = threading.Lock()
-        self._live_sub = session.liveliness().declare_subscriber(
-            self.keys.alive_planner("*"), self._on_alive, history=True
-        )
-
-    def _on_alive(self, sample: Any) -> None:
-        import zenoh
-
-        name = str(sample.key_expr)[len(self._prefix) :]
-        with self._live_lock:
-            if sample.kind == zenoh.SampleKind.PUT:
-                self._live.add(name)
-            else:
-                self._live.discard(name)
-
-    def workers(self, timeout: float = 0.3) -> list[str]:
-        """The names of the live workers (their liveliness tokens), sorted. When none has
-        been reported yet (just after start), the routers are asked, for up to ``timeout``
-        seconds."""
-        with self._live_lock:
-            names = set(self._live)
-        if names:
-            return sorted(names)
-        for r in self.session.liveliness().get(self.keys.alive_planner("*"), timeout=timeout):
-            ok = getattr(r, "ok", None)
-            if ok is not None:
-                names.add(str(ok.key_expr)[len(self._prefix) :])
-        return sorted(names)
-
-    def close(self) -> None:
-        """Stop following the workers' liveliness (the session stays open)."""
-        undeclare_all([self._live_sub])
-
-    def _key(self, live: list[str]) -> str:
-        if not (self.balance and live):
-            return self.keys.planner_plan
-        self._next += 1
-        return f"{self.keys.planner_plan}/{live[self._next % len(live)]}"
-
-    def plan(
-        self,
-        frame_id: str = "latest",
-        gripper: str = "two_cup",
-        config: dict[str, Any] | None = None,
-        frame: bytes | None = None,
-        timeout: float = 5.0,
-        retries: int = 2,
-        request_id: str | None = None,
-        max_grasps: int = 20,
-        require_workers: bool = False,
-    ) -> dict[str, Any]:
-        """The ``plan_reply`` dict; raises :class:`BridgeError` when no worker answered after
-        ``retries`` retries (each with the same request id, so none is planned twice), and at
-        once with ``require_workers`` when no worker's liveliness token is there."""
-        req = PlanRequest(request_id or new_id(), frame_id, gripper, config or {}, max_grasps)
-        payload = req.to_json()
-        live = self.workers() if self.balance or require_workers else []
-        if require_workers and not live:
-            cell = self.keys.cell
-            raise BridgeError(
-                f"planner service: no planner worker is alive for cell {cell!r} (no "
-                f"{self.keys.alive_planner('*')} token); start one with `multicup planner "
-                f"serve --cell {cell}`"
-            )
-        for _ in range(retries + 1):
-            kwargs: dict[str, Any] = {"payload": payload, "timeout": timeout}
-            if frame is not None:
-                kwargs["attachment"] = frame
-            # A retry goes to the next live worker: a dead one's claim is taken over there.
-            for reply in self.session.get(self._key(live), **kwargs):
-                ok = getattr(reply, "ok", None)
-                if ok is None:
-                    continue
-                try:
-                    out: dict[str, Any] = json.loads(ok.payload.to_bytes())
-                except ValueError:
-                    continue
-                if out.get("id") in (req.id, None):
-                    return out
-            live = self.workers() if self.balance else []
-        raise BridgeError(
-            f"planner service: no worker answered request {req.id} on {self.keys.planner_plan} "
-            f"within {retries + 1} x {timeout:.1f} s; is `multicup planner serve` running?"
-        )

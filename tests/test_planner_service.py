@@ -135,6 +135,62 @@ def test_bad_requests_get_a_clear_rejection(cell_with_camera) -> None:  # type: 
     assert again["duplicate"] and not again["ok"] and "no_such_gripper" in again["reason"]
 
 
+def test_a_named_frame_is_held_for_its_request_while_it_waits(
+    cell_with_camera, monkeypatch
+) -> None:  # type: ignore[no-untyped-def]
+    """A request queued behind others is planned on the frame it named even when that frame
+    has left the worker's last frames before its turn (the frame is pinned on arrival)."""
+    import robot_bridge.planner_service as service
+
+    cell, _sim, _session, _workers = cell_with_camera
+    w, _client, fid = one_worker(cell_with_camera)
+    raw = json.dumps(
+        {"v": 1, "type": "plan_request", "id": "pin-1", "frame_id": fid, "gripper": "two_cup"}
+    ).encode()
+    pinned = w.pinned_frame(raw, cell.name)
+    assert pinned is not None and pinned == w.frame_bytes(fid, cell.name)
+    monkeypatch.setattr(service, "FRAMES_KEPT", 1)
+    end = time.monotonic() + 10.0
+    while w.frame_bytes(fid, cell.name) is not None and time.monotonic() < end:
+        time.sleep(0.05)
+    assert w.frame_bytes(fid, cell.name) is None, "the camera did not move on"
+    late = json.loads(w.answer_json(raw, None, cell.name, pinned))
+    assert late["ok"], late["reason"]
+    assert late["frame_id"] == fid
+    unpinned = raw.replace(b"pin-1", b"pin-2")
+    refused = json.loads(w.answer_json(unpinned, None, cell.name))
+    assert not refused["ok"] and refused.get("frame_unknown") and "not seen" in refused["reason"]
+    assert w.pinned_frame(b"[[[", cell.name) is None
+    assert w.pinned_frame(raw.replace(fid.encode(), b"latest"), cell.name) is None
+
+
+def test_a_request_that_overtakes_its_frame_waits_for_it(cell_with_camera) -> None:  # type: ignore[no-untyped-def]
+    """The camera's small frame notice can reach a client, and its request the worker, before
+    the large frame does: the worker waits briefly for a frame it has not seen; a frame it has
+    already let go is refused at once."""
+    import threading
+
+    from robot_bridge.keys import Keys
+
+    cell, _sim, session, _workers = cell_with_camera
+    w, _client, first = one_worker(cell_with_camera)
+    got: list[bytes | None] = []
+    waiter = threading.Thread(target=lambda: got.append(w._arriving(cell.name, "late-frame")))
+    waiter.start()
+    time.sleep(0.1)
+    raw = encode_frame(frame_from_scene(SCENE, cell.name, "late-frame"))
+    session.put(Keys(cell.name).camera_depth, raw)
+    waiter.join(5.0)
+    assert got == [raw]
+    # Once the camera has moved on past the worker's last frames, the first one is gone.
+    end = time.monotonic() + 10.0
+    while w.frame_bytes(first, cell.name) is not None and time.monotonic() < end:
+        time.sleep(0.05)
+    t0 = time.monotonic()
+    assert w._arriving(cell.name, first) is None
+    assert time.monotonic() - t0 < 0.2
+
+
 def cell_keys(cell) -> str:  # type: ignore[no-untyped-def]
     return f"multicup/{cell.name}/planner/plan"
 
