@@ -139,7 +139,6 @@ def main() -> int:
         sent = [0]
         lost = [0]
         why: list[str] = []
-        done_at: list[float] = []
         spans: list[tuple[float, float, float]] = []  # (sent, answered, frame-to-plan ms)
         stop = threading.Event()
         kill_at = [0.0]
@@ -174,7 +173,6 @@ def main() -> int:
                     why.append(f"ok false: {r.get('reason')}")
                     continue
                 lat.append((now - ts) * 1000)
-                done_at.append(now)
                 spans.append((t_send, now, (now - ts) * 1000))
                 if kill_at[0] and t_send <= kill_at[0] <= now:
                     failover.append(now - kill_at[0])

@@ -79,6 +79,7 @@ from planner.orientations import direction_angles, rotation
 from planner.points import AffordablePoints
 from planner.ranking import evaluate, sort_order, suppress
 from planner.result import RankedCandidates
+from planner.short_axes import lengths
 
 __all__ = [
     "CHUNK_FACTOR",
@@ -128,7 +129,7 @@ def fallback_goals(
     """Goal points for the single-cup fallback, best first: (G,) indices into the (N, 3)
     ``points``, highest ``affordance`` (N,) first (ties: the earlier point, as the fallback
     itself chooses), at most one per cube of ``spacing`` metres, only points with a normal."""
-    known = np.flatnonzero(np.linalg.norm(normals, axis=1) > 0.5)
+    known = np.flatnonzero(lengths(normals) > 0.5)
     if known.size == 0:
         return np.zeros(0, np.int64)
     ranked = known[np.argsort(-affordance[known], kind="stable")]

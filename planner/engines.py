@@ -179,24 +179,26 @@ def sparse_candidates(
     occ = _Occupancy(lin_o, n_cells, n_cells <= _table_limit(work, max_bytes))
     max_out = max_bytes // CANDIDATE_BYTES
     table = occ.table if occ.table is not None else np.zeros(0, dtype=bool)
-    search = _Search(
+    # Orientations whose cups sit alike relative to cup 0, once rounded to cells, have the
+    # same hits shifted by cup 0's offset: each such layout is searched once (two cups on the
+    # real scene: 1152 orientations, 174 layouts; the 16-cup array has none alike).
+    from_cup0 = offsets - offsets[:, :1]
+    first, layout_of = _layouts(from_cup0, h)
+    alike = len(first) < n_orient
+    searched = np.ascontiguousarray(from_cup0[first] if alike else offsets, dtype=np.int64)
+    from planner.compiled import anchored_hits
+
+    found = anchored_hits(
         lin_o,
         np.ascontiguousarray(grid.occupied, dtype=np.int64),
-        strides,
+        np.ascontiguousarray(searched @ strides),
+        searched,
         table,
         occ.keys,
         min_cups,
         max_out,
     )
-    # Orientations whose cups sit alike relative to cup 0, once rounded to cells, have the
-    # same hits shifted by cup 0's offset: each such layout is searched once (two cups on the
-    # real scene: 1152 orientations, 174 layouts; the 16-cup array has none alike).
-    rel = offsets - offsets[:, :1]
-    first, layout_of = _layouts(rel, h)
-    if len(first) == n_orient:
-        kl, cell, bits, over = search(offsets)
-    else:
-        kl, cell, bits, over = _per_orientation(search(rel[first]), layout_of, offsets, max_out)
+    kl, cell, bits, over = _per_orientation(found, layout_of, offsets, max_out) if alike else found
     # Many-cup grippers can anchor several candidates per (cell, orientation): the output,
     # not only the work arrays, must stay within the budget.
     if over:
@@ -233,39 +235,6 @@ def _layouts(rel: np.ndarray, h: int) -> tuple[np.ndarray, np.ndarray]:
     else:  # many cups: layouts are hardly ever alike, each orientation is its own
         first = layout_of = np.arange(k, dtype=np.int64)
     return first, layout_of.reshape(-1)
-
-
-class _Search:
-    """The compiled hit search (planner/compiled.py ``anchored_hits``) over one occupancy, for
-    a set of (K, n, 3) cup offsets."""
-
-    def __init__(
-        self,
-        lin_o: np.ndarray,
-        cells_o: np.ndarray,
-        strides: np.ndarray,
-        table: np.ndarray,
-        keys: np.ndarray,
-        min_cups: int,
-        max_out: int,
-    ) -> None:
-        self.lin_o, self.cells_o, self.strides = lin_o, cells_o, strides
-        self.table, self.keys, self.min_cups, self.max_out = table, keys, min_cups, max_out
-
-    def __call__(self, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        from planner.compiled import anchored_hits
-
-        offsets = np.ascontiguousarray(offsets, dtype=np.int64)
-        return anchored_hits(
-            self.lin_o,
-            self.cells_o,
-            np.ascontiguousarray(offsets @ self.strides),
-            offsets,
-            self.table,
-            self.keys,
-            self.min_cups,
-            self.max_out,
-        )
 
 
 def _per_orientation(

@@ -16,6 +16,7 @@ import numpy as np
 
 from planner.orientations import direction_angles, rotation
 from planner.result import rotation_angle
+from planner.short_axes import lengths
 
 TrajectoryCost = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """(K, 3) TCP positions and (K, 3, 3) rotations, camera frame -> (K,) cost, lower is better."""
@@ -71,7 +72,7 @@ def single_cup(
     cost: TrajectoryCost,
 ) -> SingleCupCandidates | None:
     """``points``/``normals``: (N, 3); ``affordance``: (N,). None when no point has a normal."""
-    known = np.linalg.norm(normals, axis=1) > 0.5
+    known = lengths(normals) > 0.5
     if not known.any():
         return None
     # Highest affordance first; among equals the earliest pixel, so the choice is repeatable.

@@ -312,6 +312,8 @@ def _rank_multi(
         np.ascontiguousarray(pts.normals, dtype=np.float64),
     )
     err = angle_between_deg(rot[:, :, 2], -total)
+    # J = J_d + J_v + J_o term by term (planner/short_axes.py: numpy's sum over a 3-long axis
+    # runs a few values at a time; the same additions, in the same order).
     order = sort_order(n_obj, scores[:, 0] + scores[:, 1] + scores[:, 2], err, cfg.score_tie_tol)
     folded = 0
     if cfg.nms:

@@ -158,8 +158,11 @@ class PlannerWorker:
         with self._lock:
             return self._frames.get((cell or self.cells[0], frame_id))
 
-    def _frame(self, cell: str, frame_id: str) -> tuple[DepthFrame, Any]:
-        """The frame ``frame_id`` of ``cell`` ("latest": the newest) and its scene."""
+    def _frame(
+        self, cell: str, frame_id: str, pinned: bytes | None = None
+    ) -> tuple[DepthFrame, Any]:
+        """The frame ``frame_id`` of ``cell`` ("latest": the newest) and its scene; ``pinned``:
+        its bytes as held when the request arrived (:meth:`pinned_frame`), if they were."""
         from robot_bridge.frames import scene_from_frame
 
         fid = self.latest(cell) if frame_id == "latest" else frame_id
@@ -167,7 +170,7 @@ class PlannerWorker:
             ready = self._ready.get(cell)
         if ready is not None and ready[0] == fid:
             return ready[1], ready[2]
-        raw = self._arriving(cell, fid)
+        raw = pinned if pinned is not None else self._arriving(cell, fid)
         if raw is None:
             raise UnknownFrameError(
                 f"frame {frame_id!r}: not seen by worker {self.name} (it keeps the last "
@@ -293,13 +296,7 @@ class PlannerWorker:
                 frame = decode_frame(attachment)
                 scene = scene_from_frame(frame)
             else:
-                try:
-                    frame, scene = self._frame(cell, req.frame_id)
-                except UnknownFrameError:
-                    if pinned is None:
-                        raise
-                    frame = decode_frame(pinned)
-                    scene = scene_from_frame(frame)
+                frame, scene = self._frame(cell, req.frame_id, pinned)
             frame_id = frame.frame_id
             gripper = self._gripper(req.gripper)
             config = self._config(req.config)
