@@ -11,6 +11,7 @@ from scipy.spatial import cKDTree
 from planner.bucket_order import bucket_order
 from planner.cube_grid import cube_grid, cube_keys
 from planner.engines import Candidates
+from planner.normal_bound import NO_BOUND, NormalBound
 
 
 @dataclass(frozen=True)
@@ -50,6 +51,8 @@ class CheckedCandidates:
         passed: (C_in,) bool over the input candidates: which survived (the rest were dropped,
             which the console draws in red).
         cup_failed: (C_in, n) bool, the active cups that failed (no contact or normal off).
+        ruled_out: active cups that failed by the bound (planner/normal_bound.py), without
+            a nearest-point search.
     """
 
     candidates: Candidates
@@ -59,6 +62,7 @@ class CheckedCandidates:
     relaxed: int
     passed: np.ndarray
     cup_failed: np.ndarray
+    ruled_out: int = 0
 
 
 def cup_centers(
@@ -130,6 +134,7 @@ def _verdicts(
     alive: np.ndarray,
     no_contact: np.ndarray,
     rule: NormalRule,
+    ruled_out: int = 0,
 ) -> CheckedCandidates:
     """The check's result from its per-cup findings: (C, n) contact, ok and checked cups (only
     active ones are checked), (C,) alive (not dropped on the way) and no_contact (a checked cup
@@ -146,10 +151,17 @@ def _verdicts(
         relaxed = int(np.count_nonzero(keep & (new_mask != cands.mask)))
         kept = Candidates(cands.orientation[keep], cands.cell[keep], new_mask[keep])
         return CheckedCandidates(
-            kept, np.where(ok_cups, contact, -1)[keep], dropped_c, dropped_n, relaxed, keep, failed
+            kept,
+            np.where(ok_cups, contact, -1)[keep],
+            dropped_c,
+            dropped_n,
+            relaxed,
+            keep,
+            failed,
+            ruled_out,
         )
     return CheckedCandidates(
-        cands.take(alive), contact[alive], dropped_c, dropped_n, 0, alive, failed
+        cands.take(alive), contact[alive], dropped_c, dropped_n, 0, alive, failed, ruled_out
     )
 
 
@@ -170,6 +182,7 @@ def merge_checked(parts: list[CheckedCandidates], n_cups: int) -> CheckedCandida
         sum(p.relaxed for p in parts),
         np.concatenate([p.passed for p in parts]),
         np.concatenate([p.cup_failed for p in parts]).reshape(-1, n_cups),
+        sum(p.ruled_out for p in parts),
     )
 
 
@@ -236,13 +249,16 @@ def check_normals_binned(
     bins: PointBins,
     normals: np.ndarray,
     rule: NormalRule,
+    bound: NormalBound | None = None,
 ) -> CheckedCandidates:
     """:func:`check_normals` by the compiled kernel over the binned points (:func:`bin_points`),
-    the same answers (planner/compiled.py). ``rotations``: (K, 3, 3) of the orientations the
-    candidates index; ``tcp``: (C, 3) metres; ``normals``: (N, 3) in the points' own order."""
-    from planner.compiled import nearest_checks
+    the same answers (planner/compiled_nearest.py). ``rotations``: (K, 3, 3) of the
+    orientations the candidates index; ``tcp``: (C, 3) metres; ``normals``: (N, 3) in the
+    points' own order; ``bound``: the points' :func:`planner.normal_bound.normal_bound` for
+    these rotations and this rule, which spares the searches of cups that cannot pass."""
+    from planner.compiled_nearest import nearest_checks
 
-    contact, ok, checked, alive, no_contact = nearest_checks(
+    contact, ok, checked, alive, no_contact, ruled_out = nearest_checks(
         cands.orientation,
         np.ascontiguousarray(tcp, dtype=np.float64),
         cands.mask,
@@ -259,5 +275,6 @@ def check_normals_binned(
         rule.cos_tol,
         rule.min_cups,
         rule.relax,
+        NO_BOUND if bound is None else bound.as_args(),
     )
-    return _verdicts(cands, contact, ok, checked, alive, no_contact, rule)
+    return _verdicts(cands, contact, ok, checked, alive, no_contact, rule, ruled_out)

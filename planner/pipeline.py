@@ -19,6 +19,7 @@ from planner.errors import (
 from planner.fallback import TrajectoryCost
 from planner.gripper import Gripper
 from planner.kernels import check_encodable, half_size, kernel_offsets
+from planner.normal_bound import BOUND_MIN_CANDIDATES_PER_POINT, normal_bound
 from planner.normal_check import (
     CheckedCandidates,
     NormalRule,
@@ -227,6 +228,16 @@ def _normal_stage(
     bins = bin_points(pts.points, cfg.contact_tolerance)
     tree = cKDTree(pts.points) if bins is None else None
     rule = NormalRule(cfg.contact_tolerance, cfg.normal_tol_deg, cfg.min_cups, relax)
+    bound = None
+    if bins is not None and cands.count >= BOUND_MIN_CANDIDATES_PER_POINT * len(pts.points):
+        bound = normal_bound(
+            pts.points,
+            pts.normals,
+            orients.rotations[:, :, 2],
+            rule.contact_tol,
+            rule.cos_tol,
+            orients.direction,
+        )
     parts = []
     for c0 in range(0, cands.count, chunk):
         part = cands.take(slice(c0, c0 + chunk))
@@ -240,6 +251,7 @@ def _normal_stage(
                 bins,
                 pts.normals,
                 rule,
+                bound,
             )
         else:
             assert tree is not None
@@ -265,6 +277,7 @@ def _normal_stage(
             "dropped_no_contact": checked.dropped_no_contact,
             "dropped_normal": checked.dropped_normal,
             "relaxed": checked.relaxed,
+            "ruled_out_by_bound": checked.ruled_out if bound is not None else None,
             "contact_tol_mm": cfg.contact_tolerance * 1000,
             "normal_tol_deg": cfg.normal_tol_deg,
             "mode": cfg.normal_check,

@@ -1,6 +1,7 @@
 from itertools import pairwise
 
 import numpy as np
+from check_helpers import same_check
 from scipy.spatial import cKDTree
 
 from planner.engines import Candidates
@@ -70,23 +71,7 @@ def test_a_check_in_chunks_is_the_check_of_the_whole(real_scene) -> None:  # typ
         ]
         merged = merge_checked(parts, g.n_cups)
         assert whole.candidates.count > 100
-        for field in ("orientation", "cell", "mask"):
-            assert np.array_equal(
-                getattr(merged.candidates, field), getattr(whole.candidates, field)
-            )
-        for field in ("contact", "passed", "cup_failed"):
-            assert np.array_equal(getattr(merged, field), getattr(whole, field))
-        counts = ("dropped_no_contact", "dropped_normal", "relaxed")
-        assert [getattr(merged, k) for k in counts] == [getattr(whole, k) for k in counts]
-
-
-def _same_check(a, b) -> None:  # type: ignore[no-untyped-def]
-    for field in ("orientation", "cell", "mask"):
-        assert np.array_equal(getattr(a.candidates, field), getattr(b.candidates, field))
-    for field in ("contact", "passed", "cup_failed"):
-        assert np.array_equal(getattr(a, field), getattr(b, field)), field
-    counts = ("dropped_no_contact", "dropped_normal", "relaxed")
-    assert [getattr(a, k) for k in counts] == [getattr(b, k) for k in counts]
+        same_check(merged, whole)
 
 
 def test_the_compiled_check_answers_as_the_kd_tree_on_the_real_scene(real_scene) -> None:  # type: ignore[no-untyped-def]
@@ -113,7 +98,7 @@ def test_the_compiled_check_answers_as_the_kd_tree_on_the_real_scene(real_scene)
             NormalRule(0.0087, 15.0, 2, relax),
         )  # fmt: skip
         assert ref.candidates.count > 100
-        _same_check(got, ref)
+        same_check(got, ref)
 
 
 def test_the_compiled_check_answers_as_the_kd_tree_on_random_clouds() -> None:
@@ -148,7 +133,7 @@ def test_the_compiled_check_answers_as_the_kd_tree_on_random_clouds() -> None:
             got = check_normals_binned(
                 cands, rots, tcp, cups, bins, nrm, NormalRule(tol, deg, 1, relax)
             )
-            _same_check(got, ref)
+            same_check(got, ref)
 
 
 def test_points_too_widely_spread_to_bin_are_left_to_the_kd_tree() -> None:
@@ -186,4 +171,4 @@ def test_the_compiled_check_on_a_dense_cloud_bins_finer_and_answers_the_same() -
             cands, rots, tcp, cups, bins, nrm, NormalRule(0.01, 60.0, 1, relax)
         )
         assert 0 < ref.candidates.count < 500
-        _same_check(got, ref)
+        same_check(got, ref)

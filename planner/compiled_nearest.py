@@ -1,0 +1,234 @@
+"""Compiled nearest-point search (numba) of the normal check (planner/normal_check.py).
+
+Each active cup's centre looks for its nearest affordable point among the points binned in
+cubes (``PointBins``): the centre's own cube first, then only the cubes nearer than the best
+point so far. A candidate stops at its first failing cup, and a cup that the bound
+(planner/normal_bound.py) rules out fails without the search. The answers are the same,
+element for element, as those of the KD-tree check (``check_normals``), which the tests
+compare them with.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from planner.compiled_bound import may_pass
+
+
+@njit(cache=True)
+def _scan(
+    c: np.ndarray, points: np.ndarray, s0: int, s1: int, best: float, best_j: int
+) -> tuple[float, int]:
+    """Nearest of the points[s0:s1] (sorted by cube) to ``c`` if nearer than ``best`` (squared
+    metres); of two at one distance (which measured data never shows) the lower index.
+
+    The run's own nearest first, by a plain strict minimum (the lowest index of a tie within
+    the run, as indices rise), then the tie with ``best`` from other runs: with the tie test
+    inside the loop LLVM kept a second branch per point, and the check took 1.46x as long
+    (the real scene with two cups: 8.1 -> 5.6 ms, the same answers)."""
+    rb = np.inf
+    rj = -1
+    c0, c1, c2 = c[0], c[1], c[2]
+    for s in range(s0, s1):
+        dx = points[s, 0] - c0
+        dy = points[s, 1] - c1
+        dz = points[s, 2] - c2
+        d2 = dx * dx + dy * dy + dz * dz
+        if d2 < rb:
+            rb, rj = d2, s
+    if rb < best or (rb == best and best_j >= 0 and rj < best_j):
+        return rb, rj
+    return best, best_j
+
+
+@njit(cache=True)
+def _gap(c: float, start: float, cell: float) -> float:
+    """Distance along one axis from ``c`` to the cube [start, start + cell]."""
+    if c < start:
+        return start - c
+    if c > start + cell:
+        return c - start - cell
+    return 0.0
+
+
+@njit(cache=True)
+def nearest_checks(
+    orientation: np.ndarray,
+    tcp: np.ndarray,
+    mask: np.ndarray,
+    rotations: np.ndarray,
+    cup_positions: np.ndarray,
+    points: np.ndarray,
+    normals: np.ndarray,
+    order: np.ndarray,
+    starts: np.ndarray,
+    lo: np.ndarray,
+    dims: np.ndarray,
+    cell: float,
+    contact_tol: float,
+    cos_tol: float,
+    min_cups: int,
+    relax: bool,
+    bound: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """The normal check's per-cup verdicts for C candidates, as ``check_normals`` finds them.
+
+    ``orientation``: (C,); ``tcp``: (C, 3) metres; ``mask``: (C,) active cups;
+    ``rotations``: (K, 3, 3); ``cup_positions``: (n, 3). ``points`` (N, 3) are the affordable
+    points sorted by cube (cubes of ``cell`` metres from ``lo`` over ``dims``), ``order`` their
+    original indices and ``starts`` (cubes + 1,) where each cube's run begins; ``normals``
+    (N, 3) are in the original order. The nearest point within ``contact_tol`` (strictly, as
+    scipy's KD-tree) must have a normal with -n . approach >= ``cos_tol``. ``bound``: the
+    words, column, lo, dims and cube of a :class:`planner.normal_bound.NormalBound` (no
+    words: none); a cup it rules out fails without its nearest-point search.
+
+    Returns contact (C, n) int64 (-1: none or not checked, and unspecified for a failed
+    cup, whose contact the check does not keep), ok (C, n), checked (C, n), alive (C,) and
+    no_contact (C,) bool, and how many cups the bound failed.
+    """
+    words, column, b_lo, b_dims, b_cube = bound
+    use_bound = words.shape[0] > 0
+    n_c = orientation.size
+    n_cups = cup_positions.shape[0]
+    contact = np.full((n_c, n_cups), -1, np.int64)
+    ok = np.zeros((n_c, n_cups), np.bool_)
+    checked = np.zeros((n_c, n_cups), np.bool_)
+    alive = np.ones(n_c, np.bool_)
+    no_contact = np.zeros(n_c, np.bool_)
+    tol2 = contact_tol * contact_tol
+    ruled_out = 0
+    c = np.empty(3)
+    for r in range(n_c):
+        rot = rotations[orientation[r]]
+        a0, a1, a2 = rot[0, 2], rot[1, 2], rot[2, 2]
+        n_active = 0
+        for i in range(n_cups):
+            if (mask[r] >> i) & 1:
+                n_active += 1
+        n_ok = 0
+        seen = 0
+        for i in range(n_cups):
+            if not (mask[r] >> i) & 1:
+                continue
+            seen += 1
+            for d in range(3):
+                c[d] = (
+                    rot[d, 0] * cup_positions[i, 0]
+                    + rot[d, 1] * cup_positions[i, 1]
+                    + rot[d, 2] * cup_positions[i, 2]
+                    + tcp[r, d]
+                )
+            checked[r, i] = True
+            if use_bound and not may_pass(c, column[orientation[r]], words, b_lo, b_dims, b_cube):
+                # Fails either way; the search would only have said why.
+                ruled_out += 1
+                if not touches(c, points, starts, lo, dims, cell, tol2):
+                    no_contact[r] = True
+                if relax and n_ok + (n_active - seen) >= min_cups:
+                    continue
+                alive[r] = False
+                break
+            best, best_j = tol2, -1
+            g0 = int(np.floor((c[0] - lo[0]) / cell))
+            g1 = int(np.floor((c[1] - lo[1]) / cell))
+            g2 = int(np.floor((c[2] - lo[2]) / cell))
+            # The cube holding the centre first: its nearest point bounds the search at once.
+            if 0 <= g0 < dims[0] and 0 <= g1 < dims[1] and 0 <= g2 < dims[2]:
+                q = (g0 * dims[1] + g1) * dims[2] + g2
+                best, best_j = _scan(c, points, starts[q], starts[q + 1], best, best_j)
+            # Only cubes within the best distance so far can hold a nearer point.
+            rb = np.sqrt(best)
+            x0 = max(int(np.floor((c[0] - rb - lo[0]) / cell)), 0)
+            x1 = min(int(np.floor((c[0] + rb - lo[0]) / cell)) + 1, dims[0])
+            y0 = max(int(np.floor((c[1] - rb - lo[1]) / cell)), 0)
+            y1 = min(int(np.floor((c[1] + rb - lo[1]) / cell)) + 1, dims[1])
+            z0 = max(int(np.floor((c[2] - rb - lo[2]) / cell)), 0)
+            z1 = min(int(np.floor((c[2] + rb - lo[2]) / cell)) + 1, dims[2])
+            for x in range(x0, x1):
+                gx = _gap(c[0], lo[0] + x * cell, cell)
+                for y in range(y0, y1):
+                    gy = _gap(c[1], lo[1] + y * cell, cell)
+                    if gx * gx + gy * gy >= best:
+                        continue
+                    for z in range(z0, z1):
+                        if x == g0 and y == g1 and z == g2:
+                            continue
+                        gz = _gap(c[2], lo[2] + z * cell, cell)
+                        if gx * gx + gy * gy + gz * gz >= best:
+                            continue
+                        q = (x * dims[1] + y) * dims[2] + z
+                        best, best_j = _scan(c, points, starts[q], starts[q + 1], best, best_j)
+            if best_j >= 0:
+                best_j = order[best_j]
+            good = False
+            if best_j >= 0:
+                contact[r, i] = best_j
+                cos = -(normals[best_j, 0] * a0 + normals[best_j, 1] * a1 + normals[best_j, 2] * a2)
+                good = cos >= cos_tol
+            else:
+                no_contact[r] = True
+            ok[r, i] = good
+            if good:
+                n_ok += 1
+            if relax:
+                if n_ok + (n_active - seen) < min_cups:
+                    alive[r] = False
+                    break
+            elif not good:
+                alive[r] = False
+                break
+    return contact, ok, checked, alive, no_contact, ruled_out
+
+
+@njit(cache=True)
+def touches(
+    c: np.ndarray,
+    points: np.ndarray,
+    starts: np.ndarray,
+    lo: np.ndarray,
+    dims: np.ndarray,
+    cell: float,
+    tol2: float,
+) -> bool:
+    """Whether any of the binned points (planner/normal_check.py ``PointBins``) lies within
+    sqrt(tol2) metres of ``c`` (strictly, as the nearest-point search): the own cube first,
+    and the first point found ends it."""
+    g0 = int(np.floor((c[0] - lo[0]) / cell))
+    g1 = int(np.floor((c[1] - lo[1]) / cell))
+    g2 = int(np.floor((c[2] - lo[2]) / cell))
+    if 0 <= g0 < dims[0] and 0 <= g1 < dims[1] and 0 <= g2 < dims[2]:
+        q = (g0 * dims[1] + g1) * dims[2] + g2
+        # Cubes of half contact_tol (a dense cloud): any point in the own cube is within
+        # its diagonal, 0.87 contact_tol.
+        if starts[q + 1] > starts[q] and 3.0 * cell * cell < 0.99 * tol2:
+            return True
+        if _any_within(c, points, starts[q], starts[q + 1], tol2):
+            return True
+    r = np.sqrt(tol2)
+    x0 = max(int(np.floor((c[0] - r - lo[0]) / cell)), 0)
+    x1 = min(int(np.floor((c[0] + r - lo[0]) / cell)) + 1, dims[0])
+    y0 = max(int(np.floor((c[1] - r - lo[1]) / cell)), 0)
+    y1 = min(int(np.floor((c[1] + r - lo[1]) / cell)) + 1, dims[1])
+    z0 = max(int(np.floor((c[2] - r - lo[2]) / cell)), 0)
+    z1 = min(int(np.floor((c[2] + r - lo[2]) / cell)) + 1, dims[2])
+    for x in range(x0, x1):
+        for y in range(y0, y1):
+            for z in range(z0, z1):
+                if x == g0 and y == g1 and z == g2:
+                    continue
+                q = (x * dims[1] + y) * dims[2] + z
+                if _any_within(c, points, starts[q], starts[q + 1], tol2):
+                    return True
+    return False
+
+
+@njit(cache=True, inline="always")
+def _any_within(c: np.ndarray, points: np.ndarray, s0: int, s1: int, tol2: float) -> bool:
+    for s in range(s0, s1):
+        dx = points[s, 0] - c[0]
+        dy = points[s, 1] - c[1]
+        dz = points[s, 2] - c[2]
+        if dx * dx + dy * dy + dz * dz < tol2:
+            return True
+    return False
