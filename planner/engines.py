@@ -21,7 +21,7 @@ import numpy as np
 
 from planner.errors import ResourceLimitError
 from planner.kernels import decimal_kernels
-from planner.short_axes import column_bounds
+from planner.short_axes import column_bounds, take_rows
 from planner.voxel_grid import VoxelGrid
 
 DECIMAL_GROUP = 6
@@ -51,7 +51,12 @@ class Candidates:
         return Candidates(np.zeros(0, np.int64), np.zeros((0, 3), np.int64), np.zeros(0, np.int64))
 
     def take(self, keep: np.ndarray | slice) -> Candidates:
-        return Candidates(self.orientation[keep], self.cell[keep], self.mask[keep])
+        """The rows a (C,) bool mask, an index array or a slice selects."""
+        return Candidates(
+            take_rows(self.orientation, keep),
+            take_rows(self.cell, keep),
+            take_rows(self.mask, keep),
+        )
 
 
 def _sorted(orientation: np.ndarray, cell: np.ndarray, mask: np.ndarray) -> Candidates:
@@ -67,7 +72,7 @@ def _sorted(orientation: np.ndarray, cell: np.ndarray, mask: np.ndarray) -> Cand
         order = np.argsort(key, kind="stable")
     else:
         order = np.lexsort((cell[:, 2], cell[:, 1], cell[:, 0], orientation))
-    return Candidates(orientation[order], cell[order], mask[order])
+    return Candidates(take_rows(orientation, order), take_rows(cell, order), take_rows(mask, order))
 
 
 def _in_same_domain(cell: np.ndarray, shape: tuple[int, int, int]) -> np.ndarray:

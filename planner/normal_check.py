@@ -12,6 +12,7 @@ from planner.bucket_order import bucket_order
 from planner.cube_grid import cube_grid, cube_keys
 from planner.engines import Candidates
 from planner.normal_bound import NO_BOUND, NormalBound
+from planner.short_axes import take_rows
 
 
 @dataclass(frozen=True)
@@ -149,10 +150,12 @@ def _verdicts(
         new_mask = (ok_cups.astype(np.int64) << np.arange(n_cups)).sum(axis=1)
         keep = alive & (ok_cups.sum(axis=1) >= min_cups)
         relaxed = int(np.count_nonzero(keep & (new_mask != cands.mask)))
-        kept = Candidates(cands.orientation[keep], cands.cell[keep], new_mask[keep])
+        kept = Candidates(
+            take_rows(cands.orientation, keep), take_rows(cands.cell, keep), new_mask[keep]
+        )
         return CheckedCandidates(
             kept,
-            np.where(ok_cups, contact, -1)[keep],
+            take_rows(np.where(ok_cups, contact, -1), keep),
             dropped_c,
             dropped_n,
             relaxed,
@@ -161,7 +164,14 @@ def _verdicts(
             ruled_out,
         )
     return CheckedCandidates(
-        cands.take(alive), contact[alive], dropped_c, dropped_n, 0, alive, failed, ruled_out
+        cands.take(alive),
+        take_rows(contact, alive),
+        dropped_c,
+        dropped_n,
+        0,
+        alive,
+        failed,
+        ruled_out,
     )
 
 

@@ -36,6 +36,7 @@ from planner.ranking import evaluate, sort_order, suppress
 from planner.result import PlanResult, RankedCandidates, angle_between_deg
 from planner.run_context import Clock, PlanArtifacts, RunContext
 from planner.scene import Scene
+from planner.short_axes import take_rows
 from planner.single_stage import finish_single
 from planner.voxel_grid import VoxelGrid, voxelize
 
@@ -311,7 +312,7 @@ def _rank_multi(
     """Stage 8b, traced: scores, sort order and optional suppression of the checked hits."""
     cfg, gripper, pts = ctx.cfg, ctx.gripper, ctx.artifacts.points
     c = checked.candidates
-    rot = orients.rotations[c.orientation]
+    rot = take_rows(orients.rotations, c.orientation)
     pos = grid.centers(c.cell)
     centers = cup_centers(rot, pos, gripper.cup_positions)
     active = ((c.mask[:, None] >> np.arange(gripper.n_cups)) & 1).astype(bool)
@@ -333,18 +334,18 @@ def _rank_multi(
         kept = suppress(order, pos, rot, cfg.nms_distance, cfg.nms_angle)
         folded = order.size - kept.size
         order = kept
-    angles = np.degrees(np.stack([orients.phi, orients.theta, orients.gamma], axis=1))[
-        c.orientation
-    ]
+    angles = take_rows(
+        np.degrees(np.stack([orients.phi, orients.theta, orients.gamma], axis=1)), c.orientation
+    )
     ranked = RankedCandidates(
-        pos[order],
-        rot[order],
-        centers[order],
-        active[order],
-        n_obj[order],
-        scores[order],
-        err[order],
-        angles[order],
+        take_rows(pos, order),
+        take_rows(rot, order),
+        take_rows(centers, order),
+        take_rows(active, order),
+        take_rows(n_obj, order),
+        take_rows(scores, order),
+        take_rows(err, order),
+        take_rows(angles, order),
         "multi",
         gripper.name,
         gripper.digest,

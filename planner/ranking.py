@@ -117,9 +117,35 @@ def sort_order(
         span = int(band.max()) + 1
         if (top + 1) * span < 2**15:
             group = ((top - n_obj) * span + band.astype(np.int64)).astype(np.int16)
-            within = np.lexsort((-score, approach_error_deg))
+            within = lexsort2(-score, approach_error_deg)
             return within[np.argsort(group[within], kind="stable")]
     return np.lexsort((-score, approach_error_deg, band, -n_obj))
+
+
+def lexsort2(secondary: np.ndarray, primary: np.ndarray) -> np.ndarray:
+    """``np.lexsort((secondary, primary))`` for (N,) float keys: by primary, ties by
+    secondary, then by index. numpy's stable sort of floats (a timsort) took 5.7 ms for 56k
+    keys where its quicksort takes 2.3; continuous keys rarely tie, so the quicksort's order
+    stands and only tied runs are sorted again, by (secondary, index). Where ties abound (a
+    synthetic scene's exact normals give 55k of 56k approach errors a twin) that is slower
+    than the lexsort, which then runs instead."""
+    order = np.argsort(primary)
+    ranked = primary[order]
+    if np.isnan(ranked).any():
+        return np.lexsort((secondary, primary))
+    tie = ranked[1:] == ranked[:-1]
+    n_tied = int(np.count_nonzero(tie))
+    if n_tied == 0:
+        return order
+    if n_tied * 8 > order.size:
+        return np.lexsort((secondary, primary))
+    member = np.zeros(order.size, dtype=bool)
+    member[1:] |= tie
+    member[:-1] |= tie
+    run = np.cumsum(np.r_[True, ~tie])[member]
+    rows = order[member]
+    order[member] = rows[np.lexsort((rows, secondary[rows], run))]
+    return order
 
 
 def suppress(

@@ -1,4 +1,5 @@
-"""Reductions over the short axis of tall (N, 3) arrays, written out column by column.
+"""Reductions over the short axis of tall (N, 3) arrays, written out column by column, and the
+rows of such arrays taken by np.take and np.compress.
 
 numpy reduces a C-ordered (N, 3) array along either axis a few values at a time: bounds along
 axis 0 took 0.6 ms for the real scene's 17k points, where three reductions of the strided
@@ -23,3 +24,18 @@ def column_bounds(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def lengths(v: np.ndarray) -> np.ndarray:
     """Lengths of (..., 3) vectors, as ``np.linalg.norm(v, axis=-1)`` sums them."""
     return np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2])
+
+
+def take_rows(a: np.ndarray, index: np.ndarray | slice) -> np.ndarray:
+    """``a[index]`` for a tall (N, ...) array and an (N,) bool mask, an (M,) integer index or
+    a slice, by ``np.compress`` or ``np.take``: indexing copies each row's few values one at a
+    time, and took 0.75 ms to keep half of 56k (N, 3) rows where ``np.compress`` takes 0.13
+    (a gather by 56k indices: 0.87 against 0.24 ms). The same rows, in the same order."""
+    if isinstance(index, slice):
+        return a[index]
+    index = np.asarray(index)
+    if index.dtype == np.bool_:
+        if index.shape != a.shape[:1]:
+            raise IndexError(f"a mask of shape {index.shape} for {a.shape[0]} rows")
+        return np.compress(index, a, axis=0)
+    return np.take(a, index, axis=0)

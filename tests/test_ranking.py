@@ -177,3 +177,26 @@ def test_sort_order_is_the_four_key_lexsort() -> None:
         band = np.floor((best[n_obj] - score) / tol + 1e-9)
         expected = np.lexsort((-score, err, band, -n_obj))
         assert np.array_equal(sort_order(n_obj, score, err, tol), expected)
+
+
+def test_lexsort2_is_numpys_two_key_lexsort() -> None:
+    """Continuous keys with a few ties (the fix-up of tied runs), many ties (the lexsort
+    itself), NaN and -0.0 against 0.0."""
+    from planner.ranking import lexsort2
+
+    rng = np.random.default_rng(8)
+    for trial in range(300):
+        n = int(rng.integers(0, 500))
+        primary = rng.uniform(0, 20, n)
+        if n and trial % 3 == 0:  # a few twins
+            twins = rng.integers(0, n, max(1, n // 40))
+            primary[twins] = primary[rng.integers(0, n, twins.size)]
+        if trial % 3 == 1:  # ties everywhere
+            primary = np.round(primary, 0)
+        if n and trial % 7 == 0:
+            primary[rng.integers(0, n)] = np.nan
+        if trial % 5 == 0:
+            primary[primary < 2] = 0.0
+            primary[: n // 3][primary[: n // 3] == 0.0] = -0.0
+        secondary = np.round(rng.uniform(-3, 0, n), int(rng.integers(0, 3)))
+        assert np.array_equal(lexsort2(secondary, primary), np.lexsort((secondary, primary)))

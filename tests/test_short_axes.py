@@ -1,12 +1,13 @@
-"""The written-out reductions and the counting sort answer as the numpy calls they replace,
-bit for bit: on random arrays, with NaN, ties and empty buckets."""
+"""The written-out reductions, the row takes and the counting sort answer as the numpy calls
+they replace, bit for bit: on random arrays, with NaN, ties and empty buckets."""
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner.bucket_order import bucket_order
-from planner.short_axes import column_bounds, lengths
+from planner.short_axes import column_bounds, lengths, take_rows
 from planner.voxel_grid import voxelize
 
 
@@ -48,3 +49,27 @@ def test_counted_and_sorted_voxel_grids_agree(monkeypatch) -> None:  # type: ign
     assert np.array_equal(counted.occupied, sorted_.occupied)
     assert np.array_equal(counted.counts, sorted_.counts)
     assert counted.largest_cell_points == sorted_.largest_cell_points
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(0, 300), seed=st.integers(0, 2**31 - 1))
+def test_take_rows_is_indexing(n: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    arrays = (
+        rng.random(n),
+        rng.random((n, 3)),
+        rng.random((n, 3, 3)),
+        rng.random((n, 2)) > 0.5,
+        rng.integers(-9, 9, (n, 3)),
+    )
+    mask = rng.random(n) > 0.4
+    index = rng.integers(0, max(n, 1), int(rng.integers(0, 2 * n + 1))) if n else np.zeros(0, int)
+    for a in arrays:
+        for sel in (mask, index, slice(1, None, 2), np.flatnonzero(mask)):
+            got = take_rows(a, sel)
+            assert got.dtype == a.dtype and np.array_equal(got, a[sel])
+
+
+def test_take_rows_refuses_a_mask_of_another_length() -> None:
+    with pytest.raises(IndexError, match="mask of shape"):
+        take_rows(np.zeros((5, 3)), np.ones(4, dtype=bool))
