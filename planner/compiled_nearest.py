@@ -52,6 +52,21 @@ def _gap(c: float, start: float, cell: float) -> float:
     return 0.0
 
 
+@njit(cache=True, inline="always")
+def _cubes_within(
+    c: np.ndarray, r: float, lo: np.ndarray, dims: np.ndarray, cell: float
+) -> tuple[int, int, int, int, int, int]:
+    """The ranges [x0, x1) x [y0, y1) x [z0, z1) of the cubes that the ball of radius ``r``
+    metres around ``c`` (3,) reaches, clipped to the grid."""
+    x0 = max(int(np.floor((c[0] - r - lo[0]) / cell)), 0)
+    x1 = min(int(np.floor((c[0] + r - lo[0]) / cell)) + 1, dims[0])
+    y0 = max(int(np.floor((c[1] - r - lo[1]) / cell)), 0)
+    y1 = min(int(np.floor((c[1] + r - lo[1]) / cell)) + 1, dims[1])
+    z0 = max(int(np.floor((c[2] - r - lo[2]) / cell)), 0)
+    z1 = min(int(np.floor((c[2] + r - lo[2]) / cell)) + 1, dims[2])
+    return x0, x1, y0, y1, z0, z1
+
+
 @njit(cache=True)
 def nearest_checks(
     orientation: np.ndarray,
@@ -138,13 +153,7 @@ def nearest_checks(
                 q = (g0 * dims[1] + g1) * dims[2] + g2
                 best, best_j = _scan(c, points, starts[q], starts[q + 1], best, best_j)
             # Only cubes within the best distance so far can hold a nearer point.
-            rb = np.sqrt(best)
-            x0 = max(int(np.floor((c[0] - rb - lo[0]) / cell)), 0)
-            x1 = min(int(np.floor((c[0] + rb - lo[0]) / cell)) + 1, dims[0])
-            y0 = max(int(np.floor((c[1] - rb - lo[1]) / cell)), 0)
-            y1 = min(int(np.floor((c[1] + rb - lo[1]) / cell)) + 1, dims[1])
-            z0 = max(int(np.floor((c[2] - rb - lo[2]) / cell)), 0)
-            z1 = min(int(np.floor((c[2] + rb - lo[2]) / cell)) + 1, dims[2])
+            x0, x1, y0, y1, z0, z1 = _cubes_within(c, np.sqrt(best), lo, dims, cell)
             for x in range(x0, x1):
                 gx = _gap(c[0], lo[0] + x * cell, cell)
                 for y in range(y0, y1):
@@ -205,13 +214,7 @@ def touches(
             return True
         if _any_within(c, points, starts[q], starts[q + 1], tol2):
             return True
-    r = np.sqrt(tol2)
-    x0 = max(int(np.floor((c[0] - r - lo[0]) / cell)), 0)
-    x1 = min(int(np.floor((c[0] + r - lo[0]) / cell)) + 1, dims[0])
-    y0 = max(int(np.floor((c[1] - r - lo[1]) / cell)), 0)
-    y1 = min(int(np.floor((c[1] + r - lo[1]) / cell)) + 1, dims[1])
-    z0 = max(int(np.floor((c[2] - r - lo[2]) / cell)), 0)
-    z1 = min(int(np.floor((c[2] + r - lo[2]) / cell)) + 1, dims[2])
+    x0, x1, y0, y1, z0, z1 = _cubes_within(c, np.sqrt(tol2), lo, dims, cell)
     for x in range(x0, x1):
         for y in range(y0, y1):
             for z in range(z0, z1):
