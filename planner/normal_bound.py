@@ -80,11 +80,13 @@ def normal_bound(
     contact_tol: float,
     cos_tol: float,
     direction: np.ndarray | None = None,
+    max_bytes: float = 16 * MAX_BOUND_WORDS,
 ) -> NormalBound | None:
     """The bound for (N, 3) points (metres) and their (N, 3) normals, and (K, 3) unit approach
     axes of the orientations (``direction``: (K,) their lattice index, which spares finding
     the distinct axes); ``cos_tol`` as :class:`planner.normal_check.NormalRule` gives it.
-    None when it would take more than :data:`MAX_BOUND_WORDS` or there are no points."""
+    None when there are no points, or when its words would pass :data:`MAX_BOUND_WORDS`
+    or, with the copy that the dilation makes, ``max_bytes``."""
     from planner.compiled_bound import dilate, direction_bits
 
     if not len(points) or not len(approaches):
@@ -97,7 +99,8 @@ def normal_bound(
         return None
     # One cube of margin: a centre beside the outermost points still finds their bits.
     lo, dims = grid[0] - cube, grid[1] + 2
-    if float(np.prod(dims)) * n_words > MAX_BOUND_WORDS:
+    words = float(np.prod(dims)) * n_words
+    if words > MAX_BOUND_WORDS or 16 * words > max_bytes:
         return None
     bits = direction_bits(
         np.ascontiguousarray(points, dtype=np.float64),

@@ -238,6 +238,7 @@ def _normal_stage(
             rule.contact_tol,
             rule.cos_tol,
             orients.direction,
+            cfg.max_memory_bytes / 4,
         )
     parts = []
     for c0 in range(0, cands.count, chunk):

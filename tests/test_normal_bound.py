@@ -133,7 +133,12 @@ def test_the_check_with_the_bound_answers_the_same_on_a_generated_bin() -> None:
         assert np.array_equal(got.cup_failed, ref.cup_failed)
 
 
-def test_points_spread_too_wide_go_without_the_bound() -> None:
+def test_points_spread_too_wide_or_a_small_memory_budget_go_without_the_bound() -> None:
     pts = np.array([[0.0, 0, 0.5], [500.0, 500.0, 500.0]])
     nrm = np.array([[0.0, 0, -1.0], [0.0, 0, -1.0]])
-    assert normal_bound(pts, nrm, np.array([[0.0, 0, 1.0]]), 0.0087, 0.96) is None
+    up = np.array([[0.0, 0, 1.0]])
+    assert normal_bound(pts, nrm, up, 0.0087, 0.96) is None
+    near = pts.copy()
+    near[1] = [0.1, 0.1, 0.6]  # 14 x 14 x 14 cubes of one word: 44 KB with the dilation's copy
+    assert normal_bound(near, nrm, up, 0.0087, 0.96) is not None
+    assert normal_bound(near, nrm, up, 0.0087, 0.96, max_bytes=30_000) is None
