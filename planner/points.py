@@ -9,6 +9,7 @@ from scipy import ndimage
 
 from planner.config import PlannerConfig
 from planner.scene import Scene
+from planner.short_axes import nonzero_2d
 
 
 def point_map(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -44,7 +45,7 @@ def image_normals(
     pixels do not drag the depth towards zero.
     """
     sel = depth > 0 if mask is None else mask
-    rows, cols = np.nonzero(sel)
+    rows, cols = nonzero_2d(sel)
     out = np.zeros((*depth.shape, 3))
     out[rows, cols] = normals_at(depth, K, rows, cols, sigma_px)
     return out
@@ -120,7 +121,7 @@ def affordable_points(scene: Scene, config: PlannerConfig) -> AffordablePoints:
     """Stage 1: pixels with a reading and affordance above the threshold, back-projected."""
     valid = scene.depth > 0
     mask = valid & (scene.affordance > config.affordance_threshold)
-    rows, cols = np.nonzero(mask)
+    rows, cols = nonzero_2d(mask)
     z = scene.depth[rows, cols].astype(np.float64)
     pts = backproject(rows.astype(np.float64), cols.astype(np.float64), z, scene.K)
     if config.normals == "open3d":
