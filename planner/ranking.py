@@ -128,7 +128,11 @@ def lexsort2(secondary: np.ndarray, primary: np.ndarray) -> np.ndarray:
     keys where its quicksort takes 2.3; continuous keys rarely tie, so the quicksort's order
     stands and only tied runs are sorted again, by (secondary, index). Where ties abound (a
     synthetic scene's exact normals give 55k of 56k approach errors a twin) that is slower
-    than the lexsort, which then runs instead."""
+    than the lexsort, which then runs instead: at once when an evenly spaced sample of 1024
+    keys already repeats one in ten."""
+    sample = primary[:: max(1, primary.size // 1024)]
+    if np.unique(sample).size * 10 < sample.size * 9:
+        return np.lexsort((secondary, primary))
     order = np.argsort(primary)
     ranked = primary[order]
     if np.isnan(ranked).any():
