@@ -27,6 +27,11 @@ def cube_grid(points: np.ndarray, cube: float) -> tuple[np.ndarray, np.ndarray] 
 
 
 def cube_keys(points: np.ndarray, lo: np.ndarray, dims: np.ndarray, cube: float) -> np.ndarray:
-    """(N,) int64 linear index of each point's cube (row-major over ``dims``)."""
-    g = np.minimum(np.floor((points - lo) / cube).astype(np.int64), dims - 1)
-    return (g[:, 0] * dims[1] + g[:, 1]) * dims[2] + g[:, 2]
+    """(N,) int64 linear index of each point's cube (row-major over ``dims``). Column by
+    column: numpy broadcasts (N, 3) against (3,) a few values at a time (planner/short_axes.py),
+    and this took twice as long as a whole."""
+    g = [
+        np.minimum(np.floor((points[:, j] - lo[j]) / cube).astype(np.int64), dims[j] - 1)
+        for j in range(3)
+    ]
+    return (g[0] * dims[1] + g[1]) * dims[2] + g[2]
