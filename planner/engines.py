@@ -262,7 +262,8 @@ def _per_orientation(
     orientation = np.repeat(np.arange(len(layout_of), dtype=np.int64), lens)
     out_start = np.cumsum(lens) - lens
     idx = np.arange(total, dtype=np.int64) + np.repeat(seg_start[layout_of] - out_start, lens)
-    return orientation, cell_u[idx] - offsets[orientation, 0], bits_u[idx], False
+    cells = take_rows(cell_u, idx) - take_rows(offsets[:, 0], orientation)
+    return orientation, cells, take_rows(bits_u, idx), False
 
 
 def decode_decimal(values: np.ndarray, n_digits: int) -> np.ndarray:
