@@ -79,7 +79,7 @@ from planner.orientations import direction_angles, rotation
 from planner.points import AffordablePoints
 from planner.ranking import evaluate, sort_order, suppress
 from planner.result import RankedCandidates
-from planner.short_axes import lengths
+from planner.short_axes import lengths, take_rows
 
 __all__ = [
     "CHUNK_FACTOR",
@@ -264,9 +264,9 @@ def contact_multi(
         rotations=res.rotations,
         cup_centers=res.centers,
         active=res.active,
-        n_objects=n_obj[final],
-        scores=scores[final],
-        approach_error_deg=err[final],
+        n_objects=take_rows(n_obj, final),
+        scores=take_rows(scores, final),
+        approach_error_deg=take_rows(err, final),
         angles_deg=rotation_angles_deg(res.rotations),
     )
     on = res.active

@@ -28,6 +28,7 @@ from planner.contact_surface import (
     fit_discs,
 )
 from planner.seal_math import deformation_factor, fit_factor
+from planner.short_axes import take_rows
 
 REFINE_PASSES = 1
 """Refinements of the approach before the final evaluation. One takes the lattice approach onto
@@ -80,16 +81,16 @@ class ContactResult:
     def take(self, rows: np.ndarray) -> ContactResult:
         """The survivors ``rows`` (e.g. in ranked order); counts stay those of the stage."""
         return ContactResult(
-            self.source[rows],
-            self.rotations[rows],
-            self.positions[rows],
-            self.centers[rows],
-            self.active[rows],
-            self.seal[rows],
-            self.reason[rows],
-            self.label[rows],
-            self.tilt_deg[rows],
-            self.lip_height[rows],
+            take_rows(self.source, rows),
+            take_rows(self.rotations, rows),
+            take_rows(self.positions, rows),
+            take_rows(self.centers, rows),
+            take_rows(self.active, rows),
+            take_rows(self.seal, rows),
+            take_rows(self.reason, rows),
+            take_rows(self.label, rows),
+            take_rows(self.tilt_deg, rows),
+            take_rows(self.lip_height, rows),
             self.processed,
             self.removed,
             self.switched_off,
