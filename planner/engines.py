@@ -59,6 +59,15 @@ class Candidates:
         )
 
 
+def active_cups(mask: np.ndarray, n_cups: int) -> np.ndarray:
+    """(C,) int64 bitmasks -> (C, n_cups) bool, bit i = cup i; column by column (a (C, 1)
+    against (n,) broadcast runs a few values at a time: 0.8 ms for 56k two-cup masks)."""
+    out = np.empty((mask.shape[0], n_cups), dtype=bool)
+    for i in range(n_cups):
+        out[:, i] = (mask >> i) & 1
+    return out
+
+
 def _sorted(orientation: np.ndarray, cell: np.ndarray, mask: np.ndarray) -> Candidates:
     """By orientation, then TCP cell (lexicographic): one argsort of a combined key when it
     fits in int64 (a fifth of a four-key lexsort's time), else the lexsort."""

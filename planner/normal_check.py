@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 
 from planner.bucket_order import bucket_order
 from planner.cube_grid import cube_grid, cube_keys
-from planner.engines import Candidates
+from planner.engines import Candidates, active_cups
 from planner.normal_bound import NO_BOUND, NormalBound
 from planner.short_axes import take_rows
 
@@ -91,7 +91,7 @@ def check_normals(
     ``normals``: (N, 3) normals of the tree's points (towards the camera)."""
     contact_tol, min_cups, relax = rule.contact_tol, rule.min_cups, rule.relax
     n_cups = centers.shape[1]
-    active = ((cands.mask[:, None] >> np.arange(n_cups)) & 1).astype(bool)
+    active = active_cups(cands.mask, n_cups)
     contact = np.full(active.shape, -1, dtype=np.int64)
     ok_cups = np.zeros(active.shape, dtype=bool)
     alive = np.ones(cands.count, dtype=bool)

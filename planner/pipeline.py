@@ -12,7 +12,7 @@ from planner.config import PlannerConfig
 from planner.contact import (
     contact_multi,
 )
-from planner.engines import Candidates, dense_candidates, sparse_candidates
+from planner.engines import Candidates, active_cups, dense_candidates, sparse_candidates
 from planner.errors import (
     ResourceLimitError,
 )
@@ -316,7 +316,7 @@ def _rank_multi(
     rot = take_rows(orients.rotations, c.orientation)
     pos = grid.centers(c.cell)
     centers = cup_centers(rot, pos, gripper.cup_positions)
-    active = ((c.mask[:, None] >> np.arange(gripper.n_cups)) & 1).astype(bool)
+    active = active_cups(c.mask, gripper.n_cups)
     n_obj, scores = evaluate(centers, active, clusters, ctx.scene.K)
     # Mean contact normal over the active cups, for the tie-break "square to the surface".
     from planner.compiled_scores import contact_normal_sums
