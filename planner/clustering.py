@@ -43,7 +43,7 @@ def _image_components(pts: AffordablePoints, depth: np.ndarray, gap: float) -> n
     h, w = int(r1 - r0), int(c1 - c0)
     depth = depth[r0:r1, c0:c1]
     node = np.full((h, w), -1, dtype=np.int64)
-    node[pts.pixels[:, 0] - r0, pts.pixels[:, 1] - c0] = np.arange(pts.count)
+    node.ravel()[(pts.pixels[:, 0] - r0) * w + (pts.pixels[:, 1] - c0)] = np.arange(pts.count)
     from planner.compiled_scores import pixel_components
 
     # The gap in the depth's own type, as numpy compares a float32 difference with it.
