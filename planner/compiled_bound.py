@@ -33,7 +33,8 @@ def direction_bits(
     ``unit_slack``, or not finite, is tested alone with the check's own expression
     -n . a >= cos_tol. Returns (cubes, ceil(D / 64)) uint64.
 
-    In four loops rather than one: fused, LLVM kept the last loop 4x slower."""
+    In four kernels rather than one loop nest: fused, the last pass took 3x as long (4.9
+    against 1.6 ms on a 100k-point bin)."""
     group, rep = _group_normals(normals, unit_slack)
     spread = _spreads(normals, group, rep)
     limit = np.empty(rep.shape[0])

@@ -33,8 +33,8 @@ go without it (the check answers the same)."""
 BOUND_MIN_CANDIDATES_PER_POINT = 2.0
 """Kernel hits per affordable point below which the plan goes without the bound. Building it
 costs 50-90 ns a point; it saves a search (0.4-1 us) for 10-80 % of the hits, depending on
-the scene: measured, it saved 1-2x its cost on bins with 2-5 hits a point, and on the real
-scene with two cups (0.9 a point) it cost 1.2 ms to save 0.4."""
+the scene: measured on bins with 2-5 hits a point, it saved 2-15x its cost (4-80 ms for
+2.5-6 ms), and on the real scene with two cups (0.9 a point) it cost 1.2 ms to save 0.4."""
 
 UNIT_SLACK = 1e-6
 """How far from 1 a normal's length may be for it to be grouped; others are tested exactly."""
