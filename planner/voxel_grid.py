@@ -65,6 +65,8 @@ class VoxelGrid:
         the same operations: numpy broadcasts a tall (N, 3) against the (3,) origin a few
         values at a time (2.8 ms for 56k cells, 0.4 this way)."""
         index = np.asarray(index)
+        if index.ndim == 0 or index.shape[-1] != 3:
+            raise ValueError(f"cell indices: found shape {index.shape}, expected (..., 3)")
         flat = index.reshape(-1, 3)
         out = np.empty(flat.shape, np.float64)
         for j in range(3):

@@ -48,3 +48,12 @@ def test_a_far_spike_stretches_the_box_but_costs_nothing() -> None:
     assert box == (1, 1, 1) and np.allclose(g.centers(base), cluster.mean(0), atol=0.003)
     with pytest.raises(ResourceLimitError, match="dense voxel grid"):
         g.dense()
+
+
+def test_centers_are_the_formula_for_any_leading_shape_and_refuse_other_shapes() -> None:
+    g = voxelize(np.random.default_rng(4).uniform(0, 0.2, (500, 3)), 0.005, 0)
+    idx = np.random.default_rng(5).integers(0, 40, (7, 5, 3))
+    assert np.array_equal(g.centers(idx), g.origin + (idx.astype(np.float64) + 0.5) * 0.005)
+    assert g.centers(idx[0, 0]).shape == (3,)
+    with pytest.raises(ValueError, match="expected"):
+        g.centers(np.zeros((3, 2), np.int64))
