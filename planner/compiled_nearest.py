@@ -138,7 +138,7 @@ def nearest_checks(
             if use_bound and not may_pass(c, column[orientation[r]], words, b_lo, b_dims, b_cube):
                 # Fails either way; the search would only have said why.
                 ruled_out += 1
-                if not touches(c, points, starts, lo, dims, cell, tol2):
+                if not touches(c, (points, starts, lo, dims, cell), tol2):
                     no_contact[r] = True
                 if relax and n_ok + (n_active - seen) >= min_cups:
                     continue
@@ -192,17 +192,12 @@ def nearest_checks(
 
 @njit(cache=True)
 def touches(
-    c: np.ndarray,
-    points: np.ndarray,
-    starts: np.ndarray,
-    lo: np.ndarray,
-    dims: np.ndarray,
-    cell: float,
-    tol2: float,
+    c: np.ndarray, binned: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float], tol2: float
 ) -> bool:
-    """Whether any of the binned points (planner/normal_check.py ``PointBins``) lies within
-    sqrt(tol2) metres of ``c`` (strictly, as the nearest-point search): the own cube first,
-    and the first point found ends it."""
+    """Whether any of the ``binned`` points (planner/normal_check.py ``PointBins``: points,
+    starts, lo, dims, cell) lies within sqrt(tol2) metres of ``c`` (strictly, as the
+    nearest-point search): the own cube first, and the first point found ends it."""
+    points, starts, lo, dims, cell = binned
     g0 = int(np.floor((c[0] - lo[0]) / cell))
     g1 = int(np.floor((c[1] - lo[1]) / cell))
     g2 = int(np.floor((c[2] - lo[2]) / cell))
