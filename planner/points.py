@@ -9,7 +9,7 @@ from scipy import ndimage
 
 from planner.config import PlannerConfig
 from planner.scene import Scene
-from planner.short_axes import nonzero_2d
+from planner.short_axes import true_pixels
 
 
 def point_map(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -45,9 +45,9 @@ def image_normals(
     pixels do not drag the depth towards zero.
     """
     sel = depth > 0 if mask is None else mask
-    rows, cols = nonzero_2d(sel)
+    flat, rows, cols = true_pixels(sel)
     out = np.zeros((*depth.shape, 3))
-    out[rows, cols] = normals_at(depth, K, rows, cols, sigma_px)
+    out.reshape(-1, 3)[flat] = normals_at(depth, K, rows, cols, sigma_px)
     return out
 
 
@@ -121,10 +121,9 @@ def affordable_points(scene: Scene, config: PlannerConfig) -> AffordablePoints:
     """Stage 1: pixels with a reading and affordance above the threshold, back-projected."""
     valid = scene.depth > 0
     mask = valid & (scene.affordance > config.affordance_threshold)
-    rows, cols = nonzero_2d(mask)
-    # Flat indices: an (H, W) array's values at (rows, cols) by np.take, a quarter of the
-    # time of indexing with two arrays (0.18 against 0.75 ms for 100k pixels).
-    flat = rows * mask.shape[1] + cols
+    # The depth and affordance at the pixels by their flat indices (0.18 against 0.75 ms
+    # for 100k pixels by rows and columns).
+    flat, rows, cols = true_pixels(mask)
     z = np.take(scene.depth, flat).astype(np.float64)
     pts = backproject(rows.astype(np.float64), cols.astype(np.float64), z, scene.K)
     if config.normals == "open3d":

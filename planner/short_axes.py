@@ -41,12 +41,14 @@ def take_rows(a: np.ndarray, index: np.ndarray | slice) -> np.ndarray:
     return np.take(a, index, axis=0)
 
 
-def nonzero_2d(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``np.nonzero`` of an (H, W) array: the (N,) int64 rows and columns of its true cells in
-    row-major order, from the flat indices (0.13 ms for a 480 x 640 mask, where np.nonzero
-    takes 0.77: it builds both index arrays a cell at a time)."""
+def true_pixels(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The true cells of an (H, W) array in row-major order: their (N,) int64 flat indices,
+    and the rows and columns ``np.nonzero`` gives, from those flat indices (0.13 ms for a
+    480 x 640 mask, where np.nonzero takes 0.77: it builds both index arrays a cell at a
+    time). The flat indices read and write such images by ``np.take`` and ``ravel()``, a
+    quarter of the time of indexing with the rows and columns."""
     if mask.ndim != 2:
-        raise ValueError(f"nonzero_2d: found shape {mask.shape}, expected (H, W)")
+        raise ValueError(f"true_pixels: found shape {mask.shape}, expected (H, W)")
     flat = np.flatnonzero(mask)
     rows, cols = np.divmod(flat, max(mask.shape[1], 1))
-    return rows, cols
+    return flat, rows, cols

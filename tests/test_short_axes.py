@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner.bucket_order import bucket_order
-from planner.short_axes import column_bounds, lengths, nonzero_2d, take_rows
+from planner.short_axes import column_bounds, lengths, take_rows, true_pixels
 from planner.voxel_grid import voxelize
 
 
@@ -77,9 +77,10 @@ def test_take_rows_refuses_a_mask_of_another_length() -> None:
 
 @settings(max_examples=40, deadline=None)
 @given(h=st.integers(0, 40), w=st.integers(0, 40), seed=st.integers(0, 2**31 - 1))
-def test_nonzero_2d_is_numpys(h: int, w: int, seed: int) -> None:
+def test_true_pixels_are_numpys_nonzero(h: int, w: int, seed: int) -> None:
     mask = np.random.default_rng(seed).random((h, w)) > 0.6
-    rows, cols = nonzero_2d(mask)
+    flat, rows, cols = true_pixels(mask)
+    assert np.array_equal(flat, np.flatnonzero(mask))
     ref = np.nonzero(mask)
     assert rows.dtype == ref[0].dtype and np.array_equal(rows, ref[0])
     assert np.array_equal(cols, ref[1])
