@@ -120,10 +120,8 @@ def _or_masks(
     out = np.zeros((dims[0] * dims[1] * dims[2], words), np.uint64)
     last = np.full(out.shape[0], -2, np.int64)
     for p in range(points.shape[0]):
-        g0 = int(np.floor((points[p, 0] - lo[0]) / cube))
-        g1 = int(np.floor((points[p, 1] - lo[1]) / cube))
-        g2 = int(np.floor((points[p, 2] - lo[2]) / cube))
-        q = (g0 * dims[1] + g1) * dims[2] + g2
+        # The grid has a cube of margin around the points: every point lies inside.
+        q = cube_of(points[p, 0], points[p, 1], points[p, 2], lo, dims, cube)[3]
         g = group[p]
         if g >= 0:
             # Neighbouring pixels mostly share a cube and a group: OR each pair once.
@@ -201,10 +199,21 @@ def may_pass(
 ) -> bool:
     """Whether the bound leaves a cup centred at ``c`` (3,) able to pass for direction
     ``column``: False means no point within contact_tol of ``c`` passes."""
-    g0 = int(np.floor((c[0] - lo[0]) / cube))
-    g1 = int(np.floor((c[1] - lo[1]) / cube))
-    g2 = int(np.floor((c[2] - lo[2]) / cube))
-    if not (0 <= g0 < dims[0] and 0 <= g1 < dims[1] and 0 <= g2 < dims[2]):
+    q = cube_of(c[0], c[1], c[2], lo, dims, cube)[3]
+    if q < 0:
         return False
-    q = (g0 * dims[1] + g1) * dims[2] + g2
     return (words[q, column >> 6] >> np.uint64(column & 63)) & np.uint64(1) != 0
+
+
+@njit(cache=True, inline="always")
+def cube_of(
+    x: float, y: float, z: float, lo: np.ndarray, dims: np.ndarray, cube: float
+) -> tuple[int, int, int, int]:
+    """The cube (g0, g1, g2) holding the point (x, y, z) metres, in cubes of ``cube`` metres
+    from ``lo`` over ``dims``, and its row-major linear index (-1 outside the grid)."""
+    g0 = int(np.floor((x - lo[0]) / cube))
+    g1 = int(np.floor((y - lo[1]) / cube))
+    g2 = int(np.floor((z - lo[2]) / cube))
+    if 0 <= g0 < dims[0] and 0 <= g1 < dims[1] and 0 <= g2 < dims[2]:
+        return g0, g1, g2, (g0 * dims[1] + g1) * dims[2] + g2
+    return g0, g1, g2, -1

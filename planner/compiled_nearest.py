@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from planner.compiled_bound import may_pass
+from planner.compiled_bound import cube_of, may_pass
 
 
 @njit(cache=True)
@@ -145,12 +145,9 @@ def nearest_checks(
                 alive[r] = False
                 break
             best, best_j = tol2, -1
-            g0 = int(np.floor((c[0] - lo[0]) / cell))
-            g1 = int(np.floor((c[1] - lo[1]) / cell))
-            g2 = int(np.floor((c[2] - lo[2]) / cell))
+            g0, g1, g2, q = cube_of(c[0], c[1], c[2], lo, dims, cell)
             # The cube holding the centre first: its nearest point bounds the search at once.
-            if 0 <= g0 < dims[0] and 0 <= g1 < dims[1] and 0 <= g2 < dims[2]:
-                q = (g0 * dims[1] + g1) * dims[2] + g2
+            if q >= 0:
                 best, best_j = _scan(c, points, starts[q], starts[q + 1], best, best_j)
             # Only cubes within the best distance so far can hold a nearer point.
             x0, x1, y0, y1, z0, z1 = _cubes_within(c, np.sqrt(best), lo, dims, cell)
@@ -198,11 +195,8 @@ def touches(
     starts, lo, dims, cell) lies within sqrt(tol2) metres of ``c`` (strictly, as the
     nearest-point search): the own cube first, and the first point found ends it."""
     points, starts, lo, dims, cell = binned
-    g0 = int(np.floor((c[0] - lo[0]) / cell))
-    g1 = int(np.floor((c[1] - lo[1]) / cell))
-    g2 = int(np.floor((c[2] - lo[2]) / cell))
-    if 0 <= g0 < dims[0] and 0 <= g1 < dims[1] and 0 <= g2 < dims[2]:
-        q = (g0 * dims[1] + g1) * dims[2] + g2
+    g0, g1, g2, q = cube_of(c[0], c[1], c[2], lo, dims, cell)
+    if q >= 0:
         # Cubes of half contact_tol (a dense cloud): any point in the own cube is within
         # its diagonal, 0.87 contact_tol.
         if starts[q + 1] > starts[q] and 3.0 * cell * cell < 0.99 * tol2:
