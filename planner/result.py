@@ -79,19 +79,24 @@ class Grasp:
 
     def to_dict(self) -> dict[str, Any]:
         """Strict JSON (non-finite numbers become null)."""
-        out = {
+        return dict(_jsonable(self.json_fields()))
+
+    def json_fields(self) -> dict[str, Any]:
+        """:meth:`to_dict`'s fields with their numpy values as they are, for
+        :func:`planner.strict_json.dumps`, which writes the same text faster."""
+        return {
             "kind": self.kind,
             "frame": self.frame,
-            "position_m": self.position.tolist(),
-            "rotation": self.rotation.tolist(),
-            "approach": self.approach.tolist(),
+            "position_m": self.position,
+            "rotation": self.rotation,
+            "approach": self.approach,
             "angles_deg": {
                 "phi": self.angles_deg[0],
                 "theta": self.angles_deg[1],
                 "gamma": self.angles_deg[2],
             },
-            "cup_centers_m": self.cup_centers.tolist(),
-            "active": [bool(a) for a in self.active],
+            "cup_centers_m": self.cup_centers,
+            "active": self.active,
             "active_cups": self.active_cups,
             "active_channels": self.active_channels,
             "n_objects": self.n_objects,
@@ -100,7 +105,6 @@ class Grasp:
             "approach_error_deg": self.approach_error_deg,
             "gripper": {"name": self.gripper_name, "digest": self.gripper_digest},
         }
-        return dict(_jsonable(out))
 
 
 @dataclass(frozen=True)
@@ -124,13 +128,18 @@ class StageTrace:
     detail: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
+        return dict(_jsonable(self.json_fields()))
+
+    def json_fields(self) -> dict[str, Any]:
+        """:meth:`to_dict`'s fields with the detail's values as they are (see
+        :meth:`Grasp.json_fields`)."""
         return {
             "name": self.name,
             "count_in": self.count_in,
             "count_out": self.count_out,
             "ms": round(self.ms, 3),
             "unit": self.unit,
-            "detail": _jsonable(self.detail),
+            "detail": self.detail,
         }
 
 
@@ -266,20 +275,32 @@ class PlanResult:
 
     def to_dict(self, max_grasps: int = 20) -> dict[str, Any]:
         """Strict JSON: ``json.dumps(..., allow_nan=False)`` accepts it."""
+        return dict(_jsonable(self.json_fields(max_grasps)))
+
+    def json_fields(self, max_grasps: int = 20) -> dict[str, Any]:
+        """:meth:`to_dict`'s fields with numpy values as they are (see
+        :meth:`Grasp.json_fields`); :meth:`to_json` writes them."""
         best = self.best
         g = self.gripper
         return {
             "gripper": None
             if g is None
             else {"name": g.name, "digest": g.digest, "cups": g.n_cups},
-            "best": best.to_dict() if best is not None else None,
+            "best": best.json_fields() if best is not None else None,
             "kind": self.kind,
             "reason": self.reason,
             "n_grasps": self.ranked.count if self.ranked is not None else 0,
-            "grasps": [g.to_dict() for g in self.grasps[:max_grasps]],
-            "trace": [s.to_dict() for s in self.trace],
-            "total_ms": _jsonable(round(self.total_ms, 3)),
+            "grasps": [g.json_fields() for g in self.grasps[:max_grasps]],
+            "trace": [s.json_fields() for s in self.trace],
+            "total_ms": round(self.total_ms, 3),
         }
+
+    def to_json(self, max_grasps: int = 20) -> bytes:
+        """:meth:`to_dict` as strict JSON text (UTF-8), written by orjson
+        (:mod:`planner.strict_json`): what ``json.loads`` reads back equals ``to_dict()``."""
+        from planner.strict_json import dumps
+
+        return dumps(self.json_fields(max_grasps))
 
 
 def angle_between_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -4,10 +4,10 @@ with the same request id so that none is planned twice."""
 
 from __future__ import annotations
 
-import json
 import threading
 from typing import Any
 
+from planner import strict_json
 from robot_bridge.errors import BridgeError
 from robot_bridge.keys import Keys
 from robot_bridge.messages import new_id
@@ -103,7 +103,7 @@ class PlannerClient:
                 if ok is None:
                     continue
                 try:
-                    out: dict[str, Any] = json.loads(ok.payload.to_bytes())
+                    out: dict[str, Any] = strict_json.loads(ok.payload.to_bytes())
                 except ValueError:
                     continue
                 if out.get("id") in (req.id, None):
