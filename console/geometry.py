@@ -9,6 +9,8 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from planner.short_axes import column_bounds
+
 AFFORDANCE_STOPS = np.array([[30, 40, 110], [40, 170, 220], [250, 220, 60], [220, 40, 30]], float)
 SEAL_STOPS = np.array([[220, 40, 30], [245, 200, 40], [40, 200, 90]], float)
 
@@ -26,6 +28,46 @@ def ramp(values: np.ndarray, stops: np.ndarray) -> np.ndarray:
     i = np.minimum(t.astype(int), len(stops) - 2)
     f = (t - i)[:, None]
     return ((1 - f) * stops[i] + f * stops[i + 1]).astype(np.uint8)
+
+
+def most_cups_per_cell(cells: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct cells of (C, 3) int kernel-hit cells (any integers: the padded TCP domain
+    reaches outside the grid), each with the most cups of its hits ((C,) ints >= 0): (U, 3)
+    cells and (U,) counts, in the cells' x-major order.
+
+    A bin's hits stand on few cells (98k hits of the `make run` bin on 1.8k cells, one per
+    orientation that lands there): drawn once each, the layer shows the same cells, each in
+    the colour of its strongest hit rather than of whichever orientation was drawn last."""
+    if len(cells) == 0:
+        return np.zeros((0, 3), np.int64), np.zeros(0, np.int64)
+    lo, hi = column_bounds(cells)
+    span = hi - lo + 1
+    # Column by column (planner/short_axes.py): the (C, 3) broadcasts took 6x as long.
+    key = ((cells[:, 0] - lo[0]) * span[1] + (cells[:, 1] - lo[1])) * span[2] + (
+        cells[:, 2] - lo[2]
+    )
+    size = int(span.prod())
+    if size > 8 * len(key) + (1 << 20):
+        # Hits spread over a large box (a sparse grid): sort instead of a dense table.
+        uniq, inverse = np.unique(key, return_inverse=True)
+        top = np.zeros(len(uniq), np.int64)
+        np.maximum.at(top, inverse, counts)
+        return _unflatten(uniq, lo, span), top
+    best = np.zeros(size, np.int64)
+    # One pass per count present, lowest first: a cell keeps the last, highest, count written
+    # (every write of a pass writes the same value, so repeated cells are no question).
+    present = np.flatnonzero(np.bincount(counts))
+    for c in present:
+        best[key[counts == c]] = c + 1  # +1: a count of 0 still marks its cell
+    flat = np.flatnonzero(best)
+    return _unflatten(flat, lo, span), best[flat] - 1
+
+
+def _unflatten(flat: np.ndarray, lo: np.ndarray, span: np.ndarray) -> np.ndarray:
+    """(U,) x-major indices over a box of ``span`` cells from ``lo`` -> (U, 3) cells."""
+    x, rest = np.divmod(flat, span[1] * span[2])
+    y, z = np.divmod(rest, span[2])
+    return np.stack([x + lo[0], y + lo[1], z + lo[2]], axis=1)
 
 
 def affordance_colors(a: np.ndarray) -> np.ndarray:
@@ -63,14 +105,27 @@ def disc_mesh(
 def circle_segments(
     centers: np.ndarray, normals: np.ndarray, radius: float, n: int = 20
 ) -> np.ndarray:
-    """Cup rims: (k, 3) centres and (k, 3) axes -> (k * n, 2, 3) line segments."""
-    out = []
+    """Cup rims: (k, 3) centres and (k, 3) axes (any length) -> (k * n, 2, 3) line segments,
+    rim by rim. All rims at once: one disc basis per rim in a loop took 3 ms for the 40 rims
+    of 20 two-cup candidates (320 with 16 cups)."""
+    centers = np.asarray(centers, float).reshape(-1, 3)
+    axes = np.asarray(normals, float).reshape(-1, 3)
+    if len(centers) != len(axes):
+        raise ValueError(f"circle_segments: {len(centers)} centres, {len(axes)} axes")
+    a = axes / np.linalg.norm(axes, axis=1, keepdims=True)
+    # The same basis as disc_basis: x unless the axis is near it, then y.
+    ref = np.zeros_like(a)
+    near_x = np.abs(a[:, 0]) >= 0.9
+    ref[~near_x, 0] = 1.0
+    ref[near_x, 1] = 1.0
+    u = np.cross(a, ref)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.cross(a, u)
     ang = np.linspace(0, 2 * np.pi, n + 1)
-    for c, a in zip(centers, normals, strict=True):
-        u, v = disc_basis(a)
-        pts = c + radius * (np.cos(ang)[:, None] * u + np.sin(ang)[:, None] * v)
-        out.append(np.stack([pts[:-1], pts[1:]], axis=1))
-    return np.concatenate(out) if out else np.zeros((0, 2, 3))
+    pts = centers[:, None] + radius * (
+        np.cos(ang)[None, :, None] * u[:, None] + np.sin(ang)[None, :, None] * v[:, None]
+    )
+    return np.stack([pts[:, :-1], pts[:, 1:]], axis=2).reshape(-1, 2, 3)
 
 
 def unit_box() -> tuple[np.ndarray, np.ndarray]:

@@ -20,6 +20,7 @@ from console.geometry import (
     disc_mesh,
     geometry_mesh,
     icosphere,
+    most_cups_per_cell,
     seal_colors,
     unit_box,
     wxyz,
@@ -197,8 +198,10 @@ class Layers:
                 if hits_orientation is None
                 else (cands.orientation == hits_orientation)
             )
-            counts = np.bitwise_count(cands.mask[sel])
-            pos = self.to_base(grid.centers(cands.cell[sel]))
+            cells, counts = most_cups_per_cell(
+                cands.cell[sel], np.bitwise_count(cands.mask[sel]).astype(np.int64)
+            )
+            pos = self.to_base(grid.centers(cells))
             if len(pos):
                 cols = np.array(
                     [[250, 220, 60], [250, 140, 40], [230, 60, 60], [160, 40, 160]], np.uint8
