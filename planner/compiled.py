@@ -38,7 +38,7 @@ def _occupied(lin: np.int64, table: np.ndarray, keys: np.ndarray) -> bool:
     return lo < keys.size and keys[lo] == lin
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def anchored_hits(
     lin_o: np.ndarray,
     cells_o: np.ndarray,

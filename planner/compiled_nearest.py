@@ -67,7 +67,7 @@ def _cubes_within(
     return x0, x1, y0, y1, z0, z1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def nearest_checks(
     orientation: np.ndarray,
     tcp: np.ndarray,

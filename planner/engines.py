@@ -22,6 +22,7 @@ import numpy as np
 from planner.errors import ResourceLimitError
 from planner.kernels import decimal_kernels
 from planner.short_axes import column_bounds, take_rows
+from planner.threads import map_slices, split
 from planner.voxel_grid import VoxelGrid
 
 DECIMAL_GROUP = 6
@@ -200,9 +201,7 @@ def sparse_candidates(
     first, layout_of = _layouts(from_cup0, h)
     alike = len(first) < n_orient
     searched = np.ascontiguousarray(from_cup0[first] if alike else offsets, dtype=np.int64)
-    from planner.compiled import anchored_hits
-
-    found = anchored_hits(
+    found = _hits(
         lin_o,
         np.ascontiguousarray(grid.occupied, dtype=np.int64),
         np.ascontiguousarray(searched @ strides),
@@ -249,6 +248,53 @@ def _layouts(rel: np.ndarray, h: int) -> tuple[np.ndarray, np.ndarray]:
     else:  # many cups: layouts are hardly ever alike, each orientation is its own
         first = layout_of = np.arange(k, dtype=np.int64)
     return first, layout_of.reshape(-1)
+
+
+PARALLEL_MIN_ORIENTATIONS = 16
+"""Fewest orientations (or layouts) per thread of the hit search (planner/threads.py)."""
+
+
+def _hits(
+    lin_o: np.ndarray,
+    cells_o: np.ndarray,
+    off_lin: np.ndarray,
+    offsets: np.ndarray,
+    table: np.ndarray,
+    keys: np.ndarray,
+    min_cups: int,
+    max_out: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """:func:`planner.compiled.anchored_hits` over slices of the orientations in threads,
+    joined in orientation order: the same hits in the same order as one search.
+
+    Each slice may find ``max_out`` divided among the slices (so that the threads together
+    stay within the memory budget); a slice that finds more sends the whole search to one
+    thread, which decides against ``max_out`` itself."""
+    from planner.compiled import anchored_hits
+
+    n = off_lin.shape[0]
+    slices = split(n, PARALLEL_MIN_ORIENTATIONS)
+    cap = max_out // len(slices)
+
+    def run(a: int, b: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        k, cell, bits, over = anchored_hits(
+            lin_o, cells_o, off_lin[a:b], offsets[a:b], table, keys, min_cups, cap
+        )
+        return k + a, cell, bits, over
+
+    if len(slices) > 1:
+        parts = map_slices(run, n, PARALLEL_MIN_ORIENTATIONS)
+        if not any(p[3] for p in parts):
+            return (
+                np.concatenate([p[0] for p in parts]),
+                np.concatenate([p[1] for p in parts]).reshape(-1, 3),
+                np.concatenate([p[2] for p in parts]),
+                False,
+            )
+    found: tuple[np.ndarray, np.ndarray, np.ndarray, bool] = anchored_hits(
+        lin_o, cells_o, off_lin, offsets, table, keys, min_cups, max_out
+    )
+    return found
 
 
 def _per_orientation(

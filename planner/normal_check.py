@@ -13,6 +13,7 @@ from planner.cube_grid import cube_grid, cube_keys
 from planner.engines import Candidates, active_cups
 from planner.normal_bound import NO_BOUND, NormalBound
 from planner.short_axes import take_rows
+from planner.threads import map_slices
 
 
 @dataclass(frozen=True)
@@ -196,6 +197,10 @@ def merge_checked(parts: list[CheckedCandidates], n_cups: int) -> CheckedCandida
     )
 
 
+PARALLEL_MIN_CANDIDATES = 8192
+"""Fewest candidates per thread of the compiled check (planner/threads.py); below two such
+slices one thread checks them all (a thread's hand-off costs about what 50 candidates do)."""
+
 DENSE_CUBE_POINTS = 80
 """Points a point lies with, on average, in its cube of contact_tol, beyond which the compiled
 check bins in cubes of half that (measured: 20 % faster on a bin seen from 0.55 m, 25 %
@@ -268,23 +273,41 @@ def check_normals_binned(
     these rotations and this rule, which spares the searches of cups that cannot pass."""
     from planner.compiled_nearest import nearest_checks
 
-    contact, ok, checked, alive, no_contact, ruled_out = nearest_checks(
-        cands.orientation,
-        np.ascontiguousarray(tcp, dtype=np.float64),
-        cands.mask,
-        np.ascontiguousarray(rotations, dtype=np.float64),
-        np.ascontiguousarray(cup_positions, dtype=np.float64),
-        bins.points,
-        np.ascontiguousarray(normals, dtype=np.float64),
-        bins.order,
-        bins.starts,
-        bins.lo,
-        bins.dims,
-        bins.cell,
-        rule.contact_tol,
-        rule.cos_tol,
-        rule.min_cups,
-        rule.relax,
-        NO_BOUND if bound is None else bound.as_args(),
-    )
+    tcp = np.ascontiguousarray(tcp, dtype=np.float64)
+    rotations = np.ascontiguousarray(rotations, dtype=np.float64)
+    cup_positions = np.ascontiguousarray(cup_positions, dtype=np.float64)
+    normals = np.ascontiguousarray(normals, dtype=np.float64)
+    bound_args = NO_BOUND if bound is None else bound.as_args()
+
+    def run(
+        a: int, b: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+        return nearest_checks(
+            cands.orientation[a:b],
+            tcp[a:b],
+            cands.mask[a:b],
+            rotations,
+            cup_positions,
+            bins.points,
+            normals,
+            bins.order,
+            bins.starts,
+            bins.lo,
+            bins.dims,
+            bins.cell,
+            rule.contact_tol,
+            rule.cos_tol,
+            rule.min_cups,
+            rule.relax,
+            bound_args,
+        )
+
+    # Candidates are checked one by one: slices of them in threads give the same rows.
+    parts = map_slices(run, cands.count, PARALLEL_MIN_CANDIDATES)
+    joined: list[np.ndarray] = [
+        np.asarray(parts[0][j]) if len(parts) == 1 else np.concatenate([p[j] for p in parts])
+        for j in range(5)
+    ]
+    contact, ok, checked, alive, no_contact = joined
+    ruled_out = sum(int(p[5]) for p in parts)
     return _verdicts(cands, contact, ok, checked, alive, no_contact, rule, ruled_out)

@@ -1,0 +1,93 @@
+"""The compiled loops' work split over the machine's cores, in threads.
+
+The engine's hit search and the normal check's nearest-point search are numba loops that
+release the GIL (``nogil=True``): each thread runs one contiguous slice of the orientations or
+of the candidates, and the slices' outputs are joined in order, so the answers are the same
+element for element as one run over all (the tests compare them). With two cores the normal
+check of the `make run` bin took 56 ms in one thread and 30 ms in two.
+
+Why threads and not numba's ``parallel=True``: of its threading layers, TBB from pip does not
+load on this machine, OpenMP is not fork-safe (the benchmarks and the planner service fork),
+and the default workqueue layer is not thread-safe (the console plans in a worker thread).
+
+``MULTICUP_THREADS`` sets the number of threads (default: the cores this process may run on,
+at most 8); 1 runs everything in the calling thread.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import threading
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from typing import TypeVar
+
+THREADS_ENV = "MULTICUP_THREADS"
+MAX_THREADS = 8
+
+T = TypeVar("T")
+
+_lock = threading.Lock()
+_pool: ThreadPoolExecutor | None = None
+_pool_pid = -1
+_pool_size = 0
+
+
+def thread_count() -> int:
+    """Threads a split may use: ``MULTICUP_THREADS`` if set (1 to 8), else the cores this
+    process may run on (at most 8)."""
+    raw = os.environ.get(THREADS_ENV, "").strip()
+    if raw:
+        try:
+            n = int(raw)
+        except ValueError:
+            n = 0
+        if not 1 <= n <= MAX_THREADS:
+            from planner.errors import ConfigError
+
+            raise ConfigError(
+                f"{THREADS_ENV}: found {raw!r}, expected an integer from 1 to {MAX_THREADS}"
+            )
+        return n
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, MAX_THREADS))
+
+
+def _executor(size: int) -> ThreadPoolExecutor:
+    """This process's pool of ``size`` threads; a new one after a fork (the parent's threads
+    do not exist in the child, and waiting on them would hang)."""
+    global _pool, _pool_pid, _pool_size
+    with _lock:
+        if _pool is None or _pool_pid != os.getpid() or _pool_size != size:
+            if _pool is not None and _pool_pid == os.getpid():
+                _pool.shutdown(wait=False)
+            _pool = ThreadPoolExecutor(max_workers=size, thread_name_prefix="multicup")
+            _pool_pid, _pool_size = os.getpid(), size
+        return _pool
+
+
+def split(n: int, min_chunk: int) -> list[tuple[int, int]]:
+    """[start, stop) slices that cover range(n) in order: one per thread, each at least
+    ``min_chunk`` long (one slice when ``n`` is below two of them or one thread is set)."""
+    k = min(thread_count(), n // max(min_chunk, 1))
+    if k <= 1:
+        return [(0, n)]
+    cuts = [n * i // k for i in range(k + 1)]
+    return list(itertools.pairwise(cuts))
+
+
+def map_slices(fn: Callable[[int, int], T], n: int, min_chunk: int) -> list[T]:
+    """``fn(start, stop)`` for each slice of :func:`split`, the first in the calling thread
+    and the others in the pool; the results in slice order. ``fn`` must release the GIL for
+    the threads to overlap (a numba ``nogil`` loop), and must not call this itself."""
+    slices = split(n, min_chunk)
+    if len(slices) == 1:
+        return [fn(0, n)]
+    pool = _executor(len(slices) - 1)
+    futures: list[Future[T]] = [pool.submit(fn, a, b) for a, b in slices[1:]]
+    first = fn(*slices[0])
+    return [first] + [f.result() for f in futures]

@@ -1,0 +1,111 @@
+"""The compiled loops split over threads (planner/threads.py) give the answers of one thread:
+the slices, the normal check's candidates, the engine's orientations, and whole plans."""
+
+from __future__ import annotations
+
+import os
+import threading
+
+import numpy as np
+import pytest
+from check_helpers import same_check
+
+import planner.engines as engines
+import planner.normal_check as normal_check
+from planner import ConfigError, Gripper, PlannerConfig, Scene, plan, threads
+from planner.kernels import kernel_offsets
+
+
+def test_split_covers_the_range_in_order(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv(threads.THREADS_ENV, "3")
+    assert threads.split(10, 2) == [(0, 3), (3, 6), (6, 10)]
+    assert threads.split(10, 4) == [(0, 5), (5, 10)]
+    assert threads.split(7, 4) == [(0, 7)]
+    assert threads.split(0, 1) == [(0, 0)]
+    monkeypatch.setenv(threads.THREADS_ENV, "1")
+    assert threads.split(10**6, 1) == [(0, 10**6)]
+    seen: list[tuple[int, str]] = []
+
+    def record(a: int, b: int) -> tuple[int, int]:
+        seen.append((a, threading.current_thread().name))
+        return a, b
+
+    monkeypatch.setenv(threads.THREADS_ENV, "2")
+    assert threads.map_slices(record, 10, 1) == [(0, 5), (5, 10)]
+    names = dict(seen)
+    assert names[0] == threading.current_thread().name and names[5].startswith("multicup")
+    for bad in ("0", "9", "two"):
+        monkeypatch.setenv(threads.THREADS_ENV, bad)
+        with pytest.raises(ConfigError, match="MULTICUP_THREADS"):
+            threads.thread_count()
+    monkeypatch.delenv(threads.THREADS_ENV)
+    assert 1 <= threads.thread_count() <= min(len(os.sched_getaffinity(0)), 8)
+
+
+def _hits_both_ways(monkeypatch: pytest.MonkeyPatch, *args: object) -> tuple[object, object]:
+    monkeypatch.setenv(threads.THREADS_ENV, "1")
+    one = engines.sparse_candidates(*args)  # type: ignore[arg-type]
+    monkeypatch.setenv(threads.THREADS_ENV, "3")
+    monkeypatch.setattr(engines, "PARALLEL_MIN_ORIENTATIONS", 1)
+    several = engines.sparse_candidates(*args)  # type: ignore[arg-type]
+    return one, several
+
+
+def test_the_engine_in_threads_finds_the_hits_of_one(
+    monkeypatch: pytest.MonkeyPatch, real_scene: Scene, four_cup: Gripper
+) -> None:
+    r = plan(real_scene, four_cup, PlannerConfig(contact=False))
+    grid, o = r.artifacts.grid, r.artifacts.orientations
+    off = kernel_offsets(o.rotations, four_cup.cup_positions, grid.voxel_size)
+    h = int(r.stage("kernels").detail["half_size"])
+    one, several = _hits_both_ways(monkeypatch, grid, off, h, 2)
+    assert one.count > 1000  # type: ignore[attr-defined]
+    for field in ("orientation", "cell", "mask"):
+        assert np.array_equal(getattr(one, field), getattr(several, field)), field
+    # Near the output budget a slice's share runs out first; one thread then decides.
+    n = one.count  # type: ignore[attr-defined]
+    budget = 2**30
+    monkeypatch.setattr(engines, "CANDIDATE_BYTES", budget // (n + 5))  # room for n + 5
+    one, several = _hits_both_ways(monkeypatch, grid, off, h, 2, False, budget)
+    assert several.count == n and np.array_equal(one.cell, several.cell)  # type: ignore[attr-defined]
+    monkeypatch.setattr(engines, "CANDIDATE_BYTES", budget // (n - 1) + 1)  # too few
+    for t in ("1", "3"):
+        monkeypatch.setenv(threads.THREADS_ENV, t)
+        with pytest.raises(engines.ResourceLimitError, match="candidates"):
+            engines.sparse_candidates(grid, off, h, 2, False, budget)
+
+
+@pytest.mark.parametrize("relax", [False, True])
+def test_the_normal_check_in_threads_answers_as_one(
+    monkeypatch: pytest.MonkeyPatch, real_scene: Scene, two_cup: Gripper, relax: bool
+) -> None:
+    r = plan(real_scene, two_cup, PlannerConfig(contact=False))
+    a = r.artifacts
+    cands, o = a.candidates, a.orientations
+    tcp = a.grid.centers(cands.cell)
+    bins = normal_check.bin_points(a.points.points, 0.0087)
+    assert bins is not None
+    rule = normal_check.NormalRule(0.0087, 15.0, 2, relax)
+    args = (cands, o.rotations, tcp, two_cup.cup_positions, bins, a.points.normals, rule)
+    monkeypatch.setenv(threads.THREADS_ENV, "1")
+    one = normal_check.check_normals_binned(*args)
+    monkeypatch.setenv(threads.THREADS_ENV, "3")
+    monkeypatch.setattr(normal_check, "PARALLEL_MIN_CANDIDATES", 7)
+    several = normal_check.check_normals_binned(*args)
+    same_check(several, one)
+    assert one.candidates.count > 100 and not one.passed.all()
+
+
+def test_whole_plans_are_the_same_in_one_thread_and_in_two(
+    monkeypatch: pytest.MonkeyPatch, real_scene: Scene, array_4x4: Gripper
+) -> None:
+    monkeypatch.setattr(normal_check, "PARALLEL_MIN_CANDIDATES", 64)
+    monkeypatch.setattr(engines, "PARALLEL_MIN_ORIENTATIONS", 2)
+    for g in (Gripper.load("two_cup"), array_4x4):
+        monkeypatch.setenv(threads.THREADS_ENV, "1")
+        one = plan(real_scene, g, PlannerConfig(nms=True))
+        monkeypatch.setenv(threads.THREADS_ENV, "2")
+        two = plan(real_scene, g, PlannerConfig(nms=True))
+        assert one.to_dict()["grasps"] == two.to_dict()["grasps"]
+        assert [s.count_out for s in one.trace] == [s.count_out for s in two.trace]
+        assert one.stage("normal check").detail == two.stage("normal check").detail
