@@ -250,8 +250,10 @@ def _layouts(rel: np.ndarray, h: int) -> tuple[np.ndarray, np.ndarray]:
     return first, layout_of.reshape(-1)
 
 
-PARALLEL_MIN_ORIENTATIONS = 16
-"""Fewest orientations (or layouts) per thread of the hit search (planner/threads.py)."""
+PARALLEL_MIN_LOOKUPS = 200_000
+"""Fewest anchor look-ups (occupied cells x anchor cups x orientations) per thread of the hit
+search (planner/threads.py), about a millisecond: the real scene's two-cup search (128k)
+took 1.5 ms in one thread and 1.8 in two."""
 
 
 def _hits(
@@ -273,7 +275,9 @@ def _hits(
     from planner.compiled import anchored_hits
 
     n = off_lin.shape[0]
-    slices = split(n, PARALLEL_MIN_ORIENTATIONS)
+    per_orientation = max(lin_o.size * (off_lin.shape[1] - min_cups + 1), 1)
+    min_chunk = -(-PARALLEL_MIN_LOOKUPS // per_orientation)
+    slices = split(n, min_chunk)
     cap = max_out // len(slices)
 
     def run(a: int, b: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
@@ -283,7 +287,7 @@ def _hits(
         return k + a, cell, bits, over
 
     if len(slices) > 1:
-        parts = map_slices(run, n, PARALLEL_MIN_ORIENTATIONS)
+        parts = map_slices(run, n, min_chunk)
         if not any(p[3] for p in parts):
             return (
                 np.concatenate([p[0] for p in parts]),

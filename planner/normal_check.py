@@ -197,9 +197,10 @@ def merge_checked(parts: list[CheckedCandidates], n_cups: int) -> CheckedCandida
     )
 
 
-PARALLEL_MIN_CANDIDATES = 8192
+PARALLEL_MIN_CANDIDATES = 2048
 """Fewest candidates per thread of the compiled check (planner/threads.py); below two such
-slices one thread checks them all (a thread's hand-off costs about what 50 candidates do)."""
+slices one thread checks them all (a slice is about a millisecond of work; a thread's hand-off
+costs what some 50 candidates do). The real scene's 16k two-cup candidates: 7.3 -> 4.7 ms."""
 
 DENSE_CUBE_POINTS = 80
 """Points a point lies with, on average, in its cube of contact_tol, beyond which the compiled

@@ -46,7 +46,7 @@ def _hits_both_ways(monkeypatch: pytest.MonkeyPatch, *args: object) -> tuple[obj
     monkeypatch.setenv(threads.THREADS_ENV, "1")
     one = engines.sparse_candidates(*args)  # type: ignore[arg-type]
     monkeypatch.setenv(threads.THREADS_ENV, "3")
-    monkeypatch.setattr(engines, "PARALLEL_MIN_ORIENTATIONS", 1)
+    monkeypatch.setattr(engines, "PARALLEL_MIN_LOOKUPS", 1)
     several = engines.sparse_candidates(*args)  # type: ignore[arg-type]
     return one, several
 
@@ -100,7 +100,7 @@ def test_whole_plans_are_the_same_in_one_thread_and_in_two(
     monkeypatch: pytest.MonkeyPatch, real_scene: Scene, array_4x4: Gripper
 ) -> None:
     monkeypatch.setattr(normal_check, "PARALLEL_MIN_CANDIDATES", 64)
-    monkeypatch.setattr(engines, "PARALLEL_MIN_ORIENTATIONS", 2)
+    monkeypatch.setattr(engines, "PARALLEL_MIN_LOOKUPS", 1000)
     for g in (Gripper.load("two_cup"), array_4x4):
         monkeypatch.setenv(threads.THREADS_ENV, "1")
         one = plan(real_scene, g, PlannerConfig(nms=True))
