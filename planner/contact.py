@@ -62,6 +62,7 @@ from planner.contact_order import (
     SET_TRIES,
     check_in_order,
     interleaved_order,
+    rows_reached,
 )
 from planner.contact_seams import merge_split_surfaces
 from planner.contact_surface import (
@@ -108,6 +109,7 @@ __all__ = [
     "observe",
     "params_from",
     "rotation_angles_deg",
+    "rows_reached",
     "single_rows",
 ]
 
@@ -204,8 +206,13 @@ def contact_multi(
     K: np.ndarray,
     gripper: Gripper,
     config: PlannerConfig,
+    total: int | None = None,
 ) -> MultiContact:
     """Refine and check the ranked multiple-cup candidates, then rank the survivors again.
+
+    ``ranked`` may hold only the best :func:`rows_reached` rows of a longer list of ``total``
+    rows (default: ``ranked.count``): the stage never reaches the others, and the answer is
+    the same.
 
     The candidates are examined in ranked order, each object combination in turn
     (:func:`interleaved_order`), until ``contact_keep`` survive or ``contact_max_candidates``
@@ -274,7 +281,7 @@ def contact_multi(
         "removed": res.removed,
         "cups_switched_off": res.switched_off,
         "examined": res.processed,
-        "not_examined": ranked.count - res.processed,
+        "not_examined": (ranked.count if total is None else total) - res.processed,
         "nms_folded": folded,
         "median_tilt_deg": float(np.median(res.tilt_deg[on])) if on.any() else None,
         "median_seal": float(np.median(res.seal[on])) if on.any() else None,

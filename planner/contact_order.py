@@ -21,6 +21,13 @@ INTERLEAVE_ROWS = 8192
 enough to reach the second object set on bins with 10^5 kernel hits, and cheap to label."""
 
 
+def rows_reached(max_candidates: int) -> int:
+    """How many of the ranked rows, best first, the contact stage can reach: the interleaved
+    head, then at most ``max_candidates`` examined beyond it (the rows after the head come in
+    rank order, and no more than ``max_candidates`` rows are examined in all)."""
+    return INTERLEAVE_ROWS + max_candidates
+
+
 def interleaved_order(
     labels: np.ndarray, active: np.ndarray, horizon: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

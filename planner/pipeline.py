@@ -11,6 +11,7 @@ from planner.clustering import Clusters, cluster_points
 from planner.config import PlannerConfig
 from planner.contact import (
     contact_multi,
+    rows_reached,
 )
 from planner.engines import Candidates, active_cups, dense_candidates, sparse_candidates
 from planner.errors import (
@@ -100,13 +101,13 @@ def plan(
     checked = _normal_stage(ctx, grid, orients, cands)
     clusters = _cluster_stage(ctx)
     if checked is not None and checked.candidates.count:
-        ranked = _rank_multi(ctx, checked, orients, grid, clusters)
+        ranked, total = _rank_multi(ctx, checked, orients, grid, clusters)
         if not cfg.contact:
             return ctx.finish(ranked, "")
         # Stage 8c (beyond the paper): refine and check the contacts of the ranked candidates.
-        found = contact_multi(ranked, clusters, scene.depth, scene.K, gripper, cfg)
+        found = contact_multi(ranked, clusters, scene.depth, scene.K, gripper, cfg, total)
         ctx.artifacts = replace(ctx.artifacts, contact=found.contact)
-        ctx.record("contact", ranked.count, found.ranked.count, "candidates", found.detail)
+        ctx.record("contact", total, found.ranked.count, "candidates", found.detail)
         if found.ranked.count:
             return ctx.finish(found.ranked, "")
         reason = found.reason
@@ -309,8 +310,12 @@ def _rank_multi(
     orients: Orientations,
     grid: VoxelGrid,
     clusters: Clusters,
-) -> RankedCandidates:
-    """Stage 8b, traced: scores, sort order and optional suppression of the checked hits."""
+) -> tuple[RankedCandidates, int]:
+    """Stage 8b, traced: scores, sort order and optional suppression of the checked hits.
+
+    Returns the ranked list and its length. With the contact stage on, the list holds only
+    the rows that stage can reach (:func:`planner.contact.rows_reached`): gathering every
+    row in ranked order took 24 of the built-in bin's 78 ms of ranking with four cups."""
     cfg, gripper, pts = ctx.cfg, ctx.gripper, ctx.artifacts.points
     c = checked.candidates
     rot = take_rows(orients.rotations, c.orientation)
@@ -335,8 +340,12 @@ def _rank_multi(
         kept = suppress(order, pos, rot, cfg.nms_distance, cfg.nms_angle)
         folded = order.size - kept.size
         order = kept
+    n_ranked = order.size
+    if cfg.contact:
+        order = order[: rows_reached(cfg.contact_max_candidates)]
     angles = take_rows(
-        np.degrees(np.stack([orients.phi, orients.theta, orients.gamma], axis=1)), c.orientation
+        np.degrees(np.stack([orients.phi, orients.theta, orients.gamma], axis=1)),
+        take_rows(c.orientation, order),
     )
     ranked = RankedCandidates(
         take_rows(pos, order),
@@ -346,7 +355,7 @@ def _rank_multi(
         take_rows(n_obj, order),
         take_rows(scores, order),
         take_rows(err, order),
-        take_rows(angles, order),
+        angles,
         "multi",
         gripper.name,
         gripper.digest,
@@ -355,7 +364,7 @@ def _rank_multi(
     ctx.record(
         "ranking",
         c.count,
-        ranked.count,
+        n_ranked,
         "candidates",
         {
             "by_n_objects": by_nobj,
@@ -364,7 +373,7 @@ def _rank_multi(
             "best_J": float(ranked.scores[0].sum()) if ranked.count else None,
         },
     )
-    return ranked
+    return ranked, n_ranked
 
 
 def _why_no_multi(

@@ -284,6 +284,55 @@ def test_real_scene_keeps_multi_cup_grasps(
         assert np.all(r.artifacts.contact.tilt_deg[0][b.active] <= 10.0 + 1e-9)
 
 
+def test_the_contact_stage_answers_the_same_on_the_rows_it_can_reach(
+    monkeypatch: pytest.MonkeyPatch, real_scene: Scene, two_cup: Gripper
+) -> None:
+    """The ranking stage hands the contact stage only its head and contact_max_candidates
+    rows beyond (planner/contact_order.py rows_reached): the same survivors and counts as the
+    whole ranked list, with a head of 200 rows so that the cut falls inside the real list."""
+    import dataclasses
+
+    import planner.contact as contact_mod
+    import planner.contact_order as order_mod
+
+    monkeypatch.setattr(contact_mod, "INTERLEAVE_ROWS", 200)
+    monkeypatch.setattr(order_mod, "INTERLEAVE_ROWS", 200)
+    cfg = PlannerConfig(contact_max_candidates=64)
+    full = plan(real_scene, two_cup, PlannerConfig(contact=False))
+    ranked = full.ranked
+    reach = order_mod.rows_reached(cfg.contact_max_candidates)
+    assert ranked is not None and ranked.count > reach == 264
+    clusters = full.artifacts.clusters
+    assert clusters is not None
+    cut = dataclasses.replace(
+        ranked,
+        **{
+            f: getattr(ranked, f)[:reach]
+            for f in (
+                "positions",
+                "rotations",
+                "cup_centers",
+                "active",
+                "n_objects",
+                "scores",
+                "approach_error_deg",
+                "angles_deg",
+            )
+        },
+    )
+    a = contact_mod.contact_multi(ranked, clusters, real_scene.depth, real_scene.K, two_cup, cfg)
+    b = contact_mod.contact_multi(
+        cut, clusters, real_scene.depth, real_scene.K, two_cup, cfg, ranked.count
+    )
+    assert a.ranked.count > 0 and a.detail == b.detail and a.reason == b.reason
+    for f in ("positions", "rotations", "cup_centers", "active", "scores"):
+        assert np.array_equal(getattr(a.ranked, f), getattr(b.ranked, f)), f
+    assert np.array_equal(a.contact.source, b.contact.source)
+    # The whole plan hands over the cut list and reports the whole count.
+    r = plan(real_scene, two_cup, cfg)
+    assert r.stage("ranking").count_out == r.stage("contact").count_in == ranked.count
+
+
 def test_contact_off_is_the_paper_pipeline(scenes: dict[str, Scene], two_cup: Gripper) -> None:
     r = plan(scenes["two_boxes"], two_cup, PlannerConfig(contact=False))
     assert "contact" not in [s.name for s in r.trace] and r.artifacts.contact is None
