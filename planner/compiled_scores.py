@@ -188,7 +188,7 @@ def observe_points(
     return out, lab
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def pixel_normals(
     crop: np.ndarray,
     valid: np.ndarray,

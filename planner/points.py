@@ -10,6 +10,7 @@ from scipy import ndimage
 from planner.config import PlannerConfig
 from planner.scene import Scene
 from planner.short_axes import true_pixels
+from planner.threads import map_slices, run_all
 
 
 def point_map(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -68,20 +69,32 @@ def normals_at(
     crop = depth[r0:r1, c0:c1].astype(np.float64)
     valid = crop > 0
     if sigma_px > 0:
-        num = ndimage.gaussian_filter(np.where(valid, crop, 0.0), sigma_px, truncate=2.5)
-        den = ndimage.gaussian_filter(valid.astype(np.float64), sigma_px, truncate=2.5)
+        filled = np.where(valid, crop, 0.0)
+        weight = valid.astype(np.float64)
+        # scipy's filters release the GIL: the two run at once on two cores.
+        num, den = run_all(
+            lambda: ndimage.gaussian_filter(filled, sigma_px, truncate=2.5),
+            lambda: ndimage.gaussian_filter(weight, sigma_px, truncate=2.5),
+        )
         crop = np.where(valid, num / np.maximum(den, 1e-12), 0.0)
     from planner.compiled_scores import pixel_normals
 
-    return pixel_normals(
-        np.ascontiguousarray(crop),
-        np.ascontiguousarray(valid),
-        np.asarray(rows, np.int64),
-        np.asarray(cols, np.int64),
-        r0,
-        c0,
-        np.asarray(K, np.float64),
+    crop = np.ascontiguousarray(crop)
+    valid = np.ascontiguousarray(valid)
+    rows = np.asarray(rows, np.int64)
+    cols = np.asarray(cols, np.int64)
+    K = np.asarray(K, np.float64)
+    # Pixel by pixel: slices of them in threads give the same rows (planner/threads.py).
+    parts = map_slices(
+        lambda a, b: pixel_normals(crop, valid, rows[a:b], cols[a:b], r0, c0, K),
+        rows.size,
+        PARALLEL_MIN_PIXELS,
     )
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
+PARALLEL_MIN_PIXELS = 16384
+"""Fewest pixels per thread of the compiled normals (about half a millisecond)."""
 
 
 def open3d_normals(points: np.ndarray, knn: int = 30) -> np.ndarray:

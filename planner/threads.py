@@ -58,8 +58,9 @@ def thread_count() -> int:
 
 
 def _executor(size: int) -> ThreadPoolExecutor:
-    """This process's pool of ``size`` threads; a new one after a fork (the parent's threads
-    do not exist in the child, and waiting on them would hang)."""
+    """This process's pool of ``size`` threads (one fewer than :func:`thread_count`: the
+    calling thread works too); a new one after a fork (the parent's threads do not exist in
+    the child, and waiting on them would hang) or when the count changed."""
     global _pool, _pool_pid, _pool_size
     with _lock:
         if _pool is None or _pool_pid != os.getpid() or _pool_size != size:
@@ -87,7 +88,19 @@ def map_slices(fn: Callable[[int, int], T], n: int, min_chunk: int) -> list[T]:
     slices = split(n, min_chunk)
     if len(slices) == 1:
         return [fn(0, n)]
-    pool = _executor(len(slices) - 1)
+    pool = _executor(thread_count() - 1)
     futures: list[Future[T]] = [pool.submit(fn, a, b) for a, b in slices[1:]]
     first = fn(*slices[0])
+    return [first] + [f.result() for f in futures]
+
+
+def run_all(*calls: Callable[[], T]) -> list[T]:
+    """Each of ``calls`` run at once, the first in the calling thread and the others in the
+    pool (one thread: in turn); their results in order. For work that releases the GIL, as
+    scipy.ndimage's filters and numpy's ufuncs on large arrays do."""
+    if len(calls) == 1 or thread_count() == 1:
+        return [c() for c in calls]
+    pool = _executor(thread_count() - 1)
+    futures: list[Future[T]] = [pool.submit(c) for c in calls[1:]]
+    first = calls[0]()
     return [first] + [f.result() for f in futures]

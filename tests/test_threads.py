@@ -109,3 +109,23 @@ def test_whole_plans_are_the_same_in_one_thread_and_in_two(
         assert one.to_dict()["grasps"] == two.to_dict()["grasps"]
         assert [s.count_out for s in one.trace] == [s.count_out for s in two.trace]
         assert one.stage("normal check").detail == two.stage("normal check").detail
+
+
+def test_image_normals_and_direction_angles_in_threads_are_those_of_one(
+    monkeypatch: pytest.MonkeyPatch, real_scene: Scene
+) -> None:
+    import planner.orientations as orientations
+    import planner.points as points
+
+    monkeypatch.setattr(points, "PARALLEL_MIN_PIXELS", 100)
+    monkeypatch.setattr(orientations, "PARALLEL_MIN_VECTORS", 100)
+    pts = points.affordable_points(real_scene, PlannerConfig())
+    rows, cols = pts.pixels[:, 0], pts.pixels[:, 1]
+    out = {}
+    for t in ("1", "3"):
+        monkeypatch.setenv(threads.THREADS_ENV, t)
+        normals = points.normals_at(real_scene.depth, real_scene.K, rows, cols, 2.0)
+        out[t] = (normals, *orientations.direction_angles(normals))
+    assert len(rows) > 1000 and np.any(out["1"][0] != 0)
+    for a, b in zip(out["1"], out["3"], strict=True):
+        assert np.array_equal(a, b)
