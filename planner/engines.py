@@ -201,16 +201,8 @@ def sparse_candidates(
     first, layout_of = _layouts(from_cup0, h)
     alike = len(first) < n_orient
     searched = np.ascontiguousarray(from_cup0[first] if alike else offsets, dtype=np.int64)
-    found = _hits(
-        lin_o,
-        np.ascontiguousarray(grid.occupied, dtype=np.int64),
-        np.ascontiguousarray(searched @ strides),
-        searched,
-        table,
-        occ.keys,
-        min_cups,
-        max_out,
-    )
+    occupied = (lin_o, np.ascontiguousarray(grid.occupied, dtype=np.int64), table, occ.keys)
+    found = _hits(occupied, (np.ascontiguousarray(searched @ strides), searched), min_cups, max_out)
     kl, cell, bits, over = _per_orientation(found, layout_of, offsets, max_out) if alike else found
     # Many-cup grippers can anchor several candidates per (cell, orientation): the output,
     # not only the work arrays, must stay within the budget.
@@ -257,23 +249,23 @@ took 1.5 ms in one thread and 1.8 in two."""
 
 
 def _hits(
-    lin_o: np.ndarray,
-    cells_o: np.ndarray,
-    off_lin: np.ndarray,
-    offsets: np.ndarray,
-    table: np.ndarray,
-    keys: np.ndarray,
+    occupied: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    cups: tuple[np.ndarray, np.ndarray],
     min_cups: int,
     max_out: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
     """:func:`planner.compiled.anchored_hits` over slices of the orientations in threads,
     joined in orientation order: the same hits in the same order as one search.
+    ``occupied``: its (lin_o, cells_o, table, keys); ``cups``: its (off_lin, offsets), whose
+    rows are the orientations.
 
     Each slice may find ``max_out`` divided among the slices (so that the threads together
     stay within the memory budget); a slice that finds more sends the whole search to one
     thread, which decides against ``max_out`` itself."""
     from planner.compiled import anchored_hits
 
+    lin_o, cells_o, table, keys = occupied
+    off_lin, offsets = cups
     n = off_lin.shape[0]
     per_orientation = max(lin_o.size * (off_lin.shape[1] - min_cups + 1), 1)
     min_chunk = -(-PARALLEL_MIN_LOOKUPS // per_orientation)
