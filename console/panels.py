@@ -300,10 +300,14 @@ class Panels:
         x = np.arange(len(result.trace), dtype=np.float64)
         counts = np.array([max(s.count_out, 1) for s in result.trace], dtype=np.float64)
         ms = np.array([s.ms for s in result.trace], dtype=np.float64)
+        data = (x, np.log10(counts), ms)
         if self.plot_trace is not None:
-            self.plot_trace.remove()
+            # New data for the same plot: one update message, where removing it and adding
+            # another cost a new GUI element (about a millisecond of viser's set-up) a plan.
+            self.plot_trace.data = data
+            return
         self.plot_trace = self.gui.add_uplot(
-            data=(x, np.log10(counts), ms),
+            data=data,
             series=(
                 uplot.Series(label="stage"),
                 uplot.Series(label="log10 count out", stroke="blue", width=2),

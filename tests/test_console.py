@@ -184,6 +184,24 @@ def test_app_plans_on_start_and_draws_the_layers(app) -> None:  # type: ignore[n
     assert app.audit.events(kind="plan")
 
 
+def test_the_trace_plot_follows_each_plan(app) -> None:  # type: ignore[no-untyped-def]
+    """The stage plot is one GUI element whose data each plan replaces (not a new one a plan);
+    a plan with another stage list (the single-cup fallback) reshapes it."""
+    plot = app.panels.plot_trace
+    assert plot is not None
+    with holding(app):
+        for source in ("builtin:sphere", "builtin:two_boxes"):
+            before = len(app.plan_times)
+            fresh_scene(app, source)
+            assert wait_plans(app, before)
+            trace = app.view.result.trace
+            assert app.panels.plot_trace is plot
+            x, counts, ms = plot.data
+            assert len(x) == len(trace)
+            assert np.allclose(ms, [s.ms for s in trace])
+            assert np.allclose(counts, np.log10([max(s.count_out, 1) for s in trace]))
+
+
 def test_the_hidden_dropped_layer_is_drawn_when_shown(app) -> None:  # type: ignore[no-untyped-def]
     """The hits the normal check dropped (the largest layer, hidden while a multiple-cup grasp
     exists) are drawn only when the layer is switched on."""
