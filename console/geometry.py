@@ -3,6 +3,7 @@ viser, so that each can be checked on its own."""
 
 from __future__ import annotations
 
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -128,22 +129,31 @@ def circle_segments(
     return np.stack([pts[:, :-1], pts[:, 1:]], axis=2).reshape(-1, 2, 3)
 
 
+@cache
 def unit_box() -> tuple[np.ndarray, np.ndarray]:
     """A unit cube around the origin: (8, 3) float32 vertices, (12, 3) uint32 faces (wound
-    outwards), Open3D's box moved to the origin."""
+    outwards), Open3D's box moved to the origin. Built once (every plan draws its voxels
+    with it); the arrays are read-only."""
     import open3d as o3d
 
     box = o3d.geometry.TriangleMesh.create_box(1.0, 1.0, 1.0)
     v = (np.asarray(box.vertices) - 0.5).astype(np.float32)
-    return v, np.asarray(box.triangles).astype(np.uint32)
+    return _frozen(v), _frozen(np.asarray(box.triangles).astype(np.uint32))
 
 
+@cache
 def icosphere() -> tuple[np.ndarray, np.ndarray]:
-    """A unit sphere, one subdivision: float32 vertices and uint32 faces."""
+    """A unit sphere, one subdivision: float32 vertices and uint32 faces. Built once (trimesh
+    took 0.8 ms a plan for the candidates' markers); the arrays are read-only."""
     import trimesh
 
     s = trimesh.creation.icosphere(subdivisions=1)
-    return s.vertices.astype(np.float32), s.faces.astype(np.uint32)
+    return _frozen(s.vertices.astype(np.float32)), _frozen(s.faces.astype(np.uint32))
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
 
 
 def geometry_mesh(go: Any) -> Any:

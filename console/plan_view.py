@@ -4,7 +4,7 @@ the listener interface the screen implements. No viser here, no decisions."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from planner import Gripper, PlanResult
 from planner.result import Grasp
@@ -39,6 +39,9 @@ class PlanView:
     draw_ms: float = 0.0
     frame_id: str | None = None
     frame_ts: float | None = None
+    reach_checked: dict[int, tuple[int, bytes, Any]] = field(default_factory=dict)
+    """Grasp index -> (id of the reachability model, arm joints as bytes, its answer): the
+    first selection reuses the check that chose it while the arm has not moved."""
 
     @property
     def count(self) -> int:

@@ -136,7 +136,9 @@ class PlanningSession(SessionCore):
         the ranked order is kept, unreachable ones are only skipped."""
         q = self.bridge.current_q()
         for i in range(min(limit, view.count)):
-            if self.reach.check(view.grasp(i), q).reachable:
+            reach = self.reach.check(view.grasp(i), q)
+            view.reach_checked[i] = (id(self.reach), np.asarray(q).tobytes(), reach)
+            if reach.reachable:
                 return i
         return 0
 
@@ -155,7 +157,12 @@ class PlanningSession(SessionCore):
                 return None
             v.selected = int(np.clip(index, 0, v.count - 1))
             g = v.grasp(v.selected)
-        reach = self.reach.check(g, self.bridge.current_q())
+        q = self.bridge.current_q()
+        memo = v.reach_checked.get(v.selected)
+        if memo is not None and memo[:2] == (id(self.reach), np.asarray(q).tobytes()):
+            reach = memo[2]  # the same grasp, model and joints: the same answer
+        else:
+            reach = self.reach.check(g, q)
         v.notes[v.selected] = "ok" if reach.reachable else "unreachable"
         sel = Selection(v.selected, v.count, g, reach)
         self.listener.selection_changed(v, sel)

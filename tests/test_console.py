@@ -190,16 +190,21 @@ def test_the_trace_plot_follows_each_plan(app) -> None:  # type: ignore[no-untyp
     plot = app.panels.plot_trace
     assert plot is not None
     with holding(app):
-        for source in ("builtin:sphere", "builtin:two_boxes"):
-            before = len(app.plan_times)
-            fresh_scene(app, source)
-            assert wait_plans(app, before)
-            trace = app.view.result.trace
-            assert app.panels.plot_trace is plot
-            x, counts, ms = plot.data
-            assert len(x) == len(trace)
-            assert np.allclose(ms, [s.ms for s in trace])
-            assert np.allclose(counts, np.log10([max(s.count_out, 1) for s in trace]))
+        try:
+            for source in ("builtin:sphere", "builtin:two_boxes"):
+                before = len(app.plan_times)
+                fresh_scene(app, source)
+                assert wait_plans(app, before)
+                trace = app.view.result.trace
+                assert app.panels.plot_trace is plot
+                x, counts, ms = plot.data
+                assert len(x) == len(trace)
+                assert np.allclose(ms, [s.ms for s in trace])
+                assert np.allclose(counts, np.log10([max(s.count_out, 1) for s in trace]))
+        finally:
+            # The sphere's single-cup plan switched the dropped hits on; the app is shared.
+            app.panels.cb_layers["dropped"].value = False
+            app.layers.set_visible("dropped", False)
 
 
 def test_the_hidden_dropped_layer_is_drawn_when_shown(app) -> None:  # type: ignore[no-untyped-def]
