@@ -242,10 +242,10 @@ def _layouts(rel: np.ndarray, h: int) -> tuple[np.ndarray, np.ndarray]:
     return first, layout_of.reshape(-1)
 
 
-PARALLEL_MIN_LOOKUPS = 200_000
-"""Fewest anchor look-ups (occupied cells x anchor cups x orientations) per thread of the hit
-search (planner/threads.py), about a millisecond: the real scene's two-cup search (128k)
-took 1.5 ms in one thread and 1.8 in two."""
+PARALLEL_MIN_LOOKUPS = 400_000
+"""Fewest anchor look-ups (occupied cells x anchor cups x orientations) per slice of the hit
+search (planner/threads.py), a few milliseconds: the real scene's two-cup search (128k) took
+1.5 ms in one thread and 1.8 in two, `make run`'s bin's (494k) 4.5 and 5.3."""
 
 
 def _hits(

@@ -71,10 +71,18 @@ def _executor(size: int) -> ThreadPoolExecutor:
         return _pool
 
 
+SLICES_PER_THREAD = 4
+"""Slices a split makes per thread, taken by whichever thread is free: the work is uneven
+along a list (the built-in bin's first orientations keep most of their candidates, the later
+ones are ruled out by the bound at once), and two halves left one thread idle."""
+
+
 def split(n: int, min_chunk: int) -> list[tuple[int, int]]:
-    """[start, stop) slices that cover range(n) in order: one per thread, each at least
-    ``min_chunk`` long (one slice when ``n`` is below two of them or one thread is set)."""
-    k = min(thread_count(), n // max(min_chunk, 1))
+    """[start, stop) slices that cover range(n) in order: up to :data:`SLICES_PER_THREAD` per
+    thread, each at least ``min_chunk`` long (one slice when ``n`` is below two of them or
+    one thread is set)."""
+    threads = thread_count()
+    k = 1 if threads == 1 else min(threads * SLICES_PER_THREAD, n // max(min_chunk, 1))
     if k <= 1:
         return [(0, n)]
     cuts = [n * i // k for i in range(k + 1)]
@@ -82,16 +90,36 @@ def split(n: int, min_chunk: int) -> list[tuple[int, int]]:
 
 
 def map_slices(fn: Callable[[int, int], T], n: int, min_chunk: int) -> list[T]:
-    """``fn(start, stop)`` for each slice of :func:`split`, the first in the calling thread
-    and the others in the pool; the results in slice order. ``fn`` must release the GIL for
-    the threads to overlap (a numba ``nogil`` loop), and must not call this itself."""
+    """``fn(start, stop)`` for each slice of :func:`split`, the calling thread and the pool's
+    each taking the next slice when free; the results in slice order. ``fn`` must release the
+    GIL for the threads to overlap (a numba ``nogil`` loop), and must not call this itself."""
     slices = split(n, min_chunk)
     if len(slices) == 1:
         return [fn(0, n)]
+    results: list[T | None] = [None] * len(slices)
+    lock = threading.Lock()
+    taken = [0]
+
+    def work() -> None:
+        while True:
+            with lock:
+                i = taken[0]
+                taken[0] = len(slices) if i >= len(slices) else i + 1
+            if i >= len(slices):
+                return
+            try:
+                results[i] = fn(*slices[i])
+            except BaseException:
+                with lock:
+                    taken[0] = len(slices)  # the others stop at their next slice
+                raise
+
     pool = _executor(thread_count() - 1)
-    futures: list[Future[T]] = [pool.submit(fn, a, b) for a, b in slices[1:]]
-    first = fn(*slices[0])
-    return [first] + [f.result() for f in futures]
+    helpers = [pool.submit(work) for _ in range(min(thread_count(), len(slices)) - 1)]
+    work()
+    for h in helpers:
+        h.result()
+    return results  # type: ignore[return-value]
 
 
 def run_all(*calls: Callable[[], T]) -> list[T]:

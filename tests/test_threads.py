@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -18,22 +19,32 @@ from planner.kernels import kernel_offsets
 
 def test_split_covers_the_range_in_order(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv(threads.THREADS_ENV, "3")
-    assert threads.split(10, 2) == [(0, 3), (3, 6), (6, 10)]
+    assert threads.split(10, 2) == [(0, 2), (2, 4), (4, 6), (6, 8), (8, 10)]
     assert threads.split(10, 4) == [(0, 5), (5, 10)]
+    assert threads.split(100, 1) == [(100 * i // 12, 100 * (i + 1) // 12) for i in range(12)]
     assert threads.split(7, 4) == [(0, 7)]
     assert threads.split(0, 1) == [(0, 0)]
     monkeypatch.setenv(threads.THREADS_ENV, "1")
     assert threads.split(10**6, 1) == [(0, 10**6)]
-    seen: list[tuple[int, str]] = []
+    seen: list[str] = []
 
     def record(a: int, b: int) -> tuple[int, int]:
-        seen.append((a, threading.current_thread().name))
+        seen.append(threading.current_thread().name)
+        time.sleep(0.002)  # long enough for the pool's thread to take some slices
         return a, b
 
     monkeypatch.setenv(threads.THREADS_ENV, "2")
-    assert threads.map_slices(record, 10, 1) == [(0, 5), (5, 10)]
-    names = dict(seen)
-    assert names[0] == threading.current_thread().name and names[5].startswith("multicup")
+    assert threads.map_slices(record, 40, 1) == [(5 * i, 5 * i + 5) for i in range(8)]
+    assert threading.current_thread().name in seen
+    assert any(name.startswith("multicup") for name in seen)
+
+    def fail(a: int, b: int) -> int:
+        if a >= 20:
+            raise ValueError("slice failed")
+        return a
+
+    with pytest.raises(ValueError, match="slice failed"):
+        threads.map_slices(fail, 40, 1)
     for bad in ("0", "9", "two"):
         monkeypatch.setenv(threads.THREADS_ENV, bad)
         with pytest.raises(ConfigError, match="MULTICUP_THREADS"):
