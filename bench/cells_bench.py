@@ -143,6 +143,8 @@ def main() -> int:
         stop = threading.Event()
         kill_at = [0.0]
         failover: list[float] = []
+        in_flight = [0]
+        flight_lock = threading.Lock()
 
         def cell_loop(name: str) -> None:
             s = open_session(base.with_zenoh(router_endpoint=a).zenoh, "client")
@@ -161,12 +163,17 @@ def main() -> int:
                 last, ts = fid, float(newest["ts"])
                 sent[0] += 1
                 t_send = time.time()
+                with flight_lock:
+                    in_flight[0] += 1
                 try:
                     r = c.plan(frame_id=fid, gripper=args.gripper, timeout=1.0, retries=4)
                 except Exception as exc:
                     lost[0] += 1
                     why.append(f"{type(exc).__name__}: {exc}")
                     continue
+                finally:
+                    with flight_lock:
+                        in_flight[0] -= 1
                 now = time.time()
                 if not r.get("ok"):
                     lost[0] += 1
@@ -184,6 +191,12 @@ def main() -> int:
             t.start()
         time.sleep(args.seconds / 2)
         if args.workers > 1:
+            # Kill while requests are in flight (with fast plans the cells are often idle
+            # between frames, and a kill then tests no failover): two or more in flight, with
+            # requests spread over the workers, likely puts one on the killed worker.
+            wait_end = time.monotonic() + 3.0
+            while in_flight[0] < min(2, args.cells) and time.monotonic() < wait_end:
+                time.sleep(0.001)
             kill_at[0] = time.time()
             workers[0].send_signal(signal.SIGKILL)
         time.sleep(args.seconds / 2)
