@@ -1,10 +1,12 @@
 """The compiled loops' work split over the machine's cores, in threads.
 
-The engine's hit search and the normal check's nearest-point search are numba loops that
-release the GIL (``nogil=True``): each thread runs one contiguous slice of the orientations or
-of the candidates, and the slices' outputs are joined in order, so the answers are the same
-element for element as one run over all (the tests compare them). With two cores the normal
-check of the `make run` bin took 56 ms in one thread and 30 ms in two.
+The engine's hit search, the normal check's nearest-point search and the image normals are
+numba loops that release the GIL (``nogil=True``): the list of orientations, candidates or
+pixels is cut in contiguous slices, each thread takes the next slice when it is free, and the
+slices' outputs are joined in order, so the answers are the same element for element as one
+run over all (the tests compare them). With two cores the normal check of the `make run` bin
+took 56 ms in one thread and 30 ms in two. :func:`run_all` runs a few whole calls at once
+(scipy's filters and numpy's ufuncs release the GIL too).
 
 Why threads and not numba's ``parallel=True``: of its threading layers, TBB from pip does not
 load on this machine, OpenMP is not fork-safe (the benchmarks and the planner service fork),
