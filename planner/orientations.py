@@ -39,15 +39,18 @@ def rotation(phi: np.ndarray, theta: np.ndarray, gamma: np.ndarray) -> np.ndarra
 
 def direction_angles(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Azimuth phi in [0, 2pi) and polar angle theta in [0, pi] of (N, 3) unit vectors."""
+
+    def phi() -> np.ndarray:
+        return np.mod(np.arctan2(v[:, 1], v[:, 0]), 2 * np.pi)
+
+    def theta() -> np.ndarray:
+        return np.arccos(np.clip(v[:, 2], -1.0, 1.0))
+
     if len(v) < PARALLEL_MIN_VECTORS:
-        theta = np.arccos(np.clip(v[:, 2], -1.0, 1.0))
-        return np.mod(np.arctan2(v[:, 1], v[:, 0]), 2 * np.pi), theta
+        return phi(), theta()
     # numpy's trigonometry releases the GIL: the two angles at once (1.5 ms each at 47k).
-    phi, theta = run_all(
-        lambda: np.mod(np.arctan2(v[:, 1], v[:, 0]), 2 * np.pi),
-        lambda: np.arccos(np.clip(v[:, 2], -1.0, 1.0)),
-    )
-    return phi, theta
+    p, t = run_all(phi, theta)
+    return p, t
 
 
 PARALLEL_MIN_VECTORS = 8192
