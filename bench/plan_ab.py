@@ -69,7 +69,10 @@ def main() -> int:
         mp.Process(target=worker, args=(path, theirs), daemon=True).start()
         pipes[name] = mine
         print(f"{name}: {mine.recv()}", flush=True)
-    cases = [(s, g) for s in SCENES for g in ("two_cup", "four_cup")] + [("real", "array_4x4")]
+    cases = [(s, g) for s in SCENES for g in ("two_cup", "four_cup")] + [
+        ("real", "array_4x4"),
+        ("make-run boxes", "array_4x4"),
+    ]
     for case in cases:
         for pipe in pipes.values():  # warm-up: compiled kernels, caches
             pipe.send(case)

@@ -76,7 +76,56 @@ def object_scores(
     Returns n_obj (C,), J_d and J_v (C, 2), the alignment sum and count so far (C,), and the
     (row, first cup) of each object under three or more cups.
     """
-    n_c, n = lab.shape
+    n = lab.shape[1]
+    # Unused by this path: empty poses.
+    rot, pos, active = np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, n), np.bool_)
+    return _scores(centers, lab, rot, pos, pos, active, False, labels, distance, axis, K)
+
+
+@njit(cache=True, nogil=True)
+def posed_object_scores(
+    rotations: np.ndarray,
+    positions: np.ndarray,
+    cups: np.ndarray,
+    active: np.ndarray,
+    labels: np.ndarray,
+    distance: np.ndarray,
+    axis: np.ndarray,
+    K: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`object_scores` of C posed grippers without their (C, n, 3) centres: each row's
+    centres C_i = R C0_i + t (planner/compiled.py ``rotate_add``'s arithmetic, so the same
+    values) and its cups' objects (the label at each active centre's pixel, 0 off the image
+    or inactive, as planner/ranking.py ``_lookup``) are made in an (n, 3) scratch. For the
+    16-cup array's 370k candidates on a bin the centres alone were 142 MB, written and read
+    back. ``rotations``: (C, 3, 3); ``positions``: (C, 3) metres; ``cups``: (n, 3);
+    ``active``: (C, n) bool. Returns what :func:`object_scores` does."""
+    # Unused by this path: no centres, no objects.
+    centers, lab = np.zeros((0, active.shape[1], 3)), np.zeros((0, active.shape[1]), np.int64)
+    return _scores(
+        centers, lab, rotations, positions, cups, active, True, labels, distance, axis, K
+    )
+
+
+@njit(cache=True, nogil=True)
+def _scores(
+    centers: np.ndarray,
+    lab: np.ndarray,
+    rotations: np.ndarray,
+    positions: np.ndarray,
+    cups: np.ndarray,
+    active: np.ndarray,
+    posed: bool,
+    labels: np.ndarray,
+    distance: np.ndarray,
+    axis: np.ndarray,
+    K: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The loop of :func:`object_scores` (``posed`` false: ``centers`` and ``lab`` given) and
+    of :func:`posed_object_scores` (``posed``: made row by row from the rest). One loop for
+    both: a helper called per row cost 2.5x its work in reference counts."""
+    n_c = lab.shape[0] if not posed else active.shape[0]
+    n = lab.shape[1] if not posed else active.shape[1]
     h, w = labels.shape
     n_obj = np.zeros(n_c, np.int64)
     jd_jv = np.zeros((n_c, 2))
@@ -87,15 +136,36 @@ def object_scores(
     n_need = 0
     d = np.empty(n)
     m = np.empty(3)
+    cc = np.empty((n, 3))
+    lc = np.zeros(n, np.int64)
     for c in range(n_c):
+        if posed:
+            for i in range(n):
+                for a in range(3):
+                    cc[i, a] = (
+                        rotations[c, a, 0] * cups[i, 0]
+                        + rotations[c, a, 1] * cups[i, 1]
+                        + rotations[c, a, 2] * cups[i, 2]
+                        + positions[c, a]
+                    )
+                lc[i] = 0
+                if active[c, i]:
+                    row, col = _pixel(cc[i], K, h, w)
+                    if row >= 0:
+                        lc[i] = labels[row, col]
+        else:
+            for i in range(n):
+                for a in range(3):
+                    cc[i, a] = centers[c, i, a]
+                lc[i] = lab[c, i]
         count = 0
         for i in range(n):
-            li = lab[c, i]
+            li = lc[i]
             if li <= 0:
                 continue
             first = True
             for j in range(i):
-                if lab[c, j] == li:
+                if lc[j] == li:
                     first = False
                     break
             if not first:
@@ -103,10 +173,10 @@ def object_scores(
             members = 0
             m[:] = 0.0
             for j in range(n):
-                if lab[c, j] == li:
+                if lc[j] == li:
                     members += 1
                     for a in range(3):
-                        m[a] += centers[c, j, a]
+                        m[a] += cc[j, a]
             for a in range(3):
                 m[a] /= members
             r, col = _pixel(m, K, h, w)
@@ -116,9 +186,9 @@ def object_scores(
             if members == 2:
                 # Two points: their difference is the covariance's only direction (eigh's
                 # answer for two coincident points is the last basis vector).
-                q0 = centers[c, i, 0] - m[0]
-                q1 = centers[c, i, 1] - m[1]
-                q2 = centers[c, i, 2] - m[2]
+                q0 = cc[i, 0] - m[0]
+                q1 = cc[i, 1] - m[1]
+                q2 = cc[i, 2] - m[2]
                 norm = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
                 if norm > 0:
                     dot = (axis[li, 0] * q0 + axis[li, 1] * q1 + axis[li, 2] * q2) / norm

@@ -33,7 +33,7 @@ from planner.normal_check import (
 from planner.orientations import Orientations, sample_orientations
 from planner.plan_inputs import check_types, checked_pose
 from planner.points import affordable_points
-from planner.ranking import evaluate, sort_order, suppress
+from planner.ranking import evaluate_posed, sort_order, suppress
 from planner.result import PlanResult, RankedCandidates, angle_between_deg
 from planner.run_context import Clock, PlanArtifacts, RunContext
 from planner.scene import Scene
@@ -320,9 +320,9 @@ def _rank_multi(
     c = checked.candidates
     rot = take_rows(orients.rotations, c.orientation)
     pos = grid.centers(c.cell)
-    centers = cup_centers(rot, pos, gripper.cup_positions)
     active = active_cups(c.mask, gripper.n_cups)
-    n_obj, scores = evaluate(centers, active, clusters, ctx.scene.K)
+    # Without the (C, n, 3) cup centres of every row: only the ranked rows below get theirs.
+    n_obj, scores = evaluate_posed(rot, pos, gripper.cup_positions, active, clusters, ctx.scene.K)
     # Mean contact normal over the active cups, for the tie-break "square to the surface".
     from planner.compiled_scores import contact_normal_sums
 
@@ -347,10 +347,12 @@ def _rank_multi(
         np.degrees(np.stack([orients.phi, orients.theta, orients.gamma], axis=1)),
         take_rows(c.orientation, order),
     )
+    ranked_rot = take_rows(rot, order)
+    ranked_pos = take_rows(pos, order)
     ranked = RankedCandidates(
-        take_rows(pos, order),
-        take_rows(rot, order),
-        take_rows(centers, order),
+        ranked_pos,
+        ranked_rot,
+        cup_centers(ranked_rot, ranked_pos, gripper.cup_positions),
         take_rows(active, order),
         take_rows(n_obj, order),
         take_rows(scores, order),

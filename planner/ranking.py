@@ -4,6 +4,7 @@ Algorithm 5)."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -12,6 +13,7 @@ from planner.clustering import Clusters
 from planner.cube_grid import cube_grid
 from planner.points import project
 from planner.result import rotation_angle
+from planner.threads import map_slices
 
 
 def _lookup(img: np.ndarray, points: np.ndarray, K: np.ndarray, fill: float) -> np.ndarray:
@@ -51,14 +53,13 @@ def evaluate(
     Returns n_obj (C,) int64 and scores (C, 3) float64. A cup whose centre projects off every
     cluster holds no object; a candidate holding none scores 0.
     """
-    c = active.shape[0]
     if cup_labels is None:
         lab = _lookup(clusters.labels, centers, K, 0.0).astype(np.int64) * active
     else:
         lab = np.asarray(cup_labels, dtype=np.int64) * active
     from planner.compiled_scores import object_scores
 
-    n_obj, jd_jv, jo_sum, jo_cnt, need_row, need_cup = object_scores(
+    found = object_scores(
         np.ascontiguousarray(centers, dtype=np.float64),
         np.ascontiguousarray(lab),
         clusters.labels,
@@ -66,15 +67,81 @@ def evaluate(
         np.ascontiguousarray(clusters.axis, dtype=np.float64),
         np.asarray(K, dtype=np.float64),
     )
-    # Objects under three or more cups: their principal direction by numpy's eigh, cup by cup.
-    for i in np.unique(need_cup):
-        rows = need_row[need_cup == i]
-        member = lab[rows] == lab[rows, i][:, None]
-        p = _principal_axis(member, centers[rows])
-        o = clusters.axis[lab[rows, i]]
-        jo_sum[rows] += np.abs(np.einsum("ca,ca->c", o, p))
-        jo_cnt[rows] += 1
-    scores = np.zeros((c, 3))
+    return _finish_scores(found, lambda rows: (centers[rows], lab[rows]), clusters)
+
+
+def evaluate_posed(
+    rotations: np.ndarray,
+    positions: np.ndarray,
+    cup_positions: np.ndarray,
+    active: np.ndarray,
+    clusters: Clusters,
+    K: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`evaluate` of the grippers posed at ``rotations`` (C, 3, 3) and ``positions``
+    (C, 3) metres with cups at ``cup_positions`` (n, 3), the same answers without the (C, n,
+    3) centres of all of them: the compiled loop makes each row's in turn, and only the rows
+    with an object under three or more cups get theirs as an array (for numpy's eigh)."""
+    from planner.compiled_scores import posed_object_scores
+    from planner.normal_check import cup_centers
+
+    rot = np.ascontiguousarray(rotations, dtype=np.float64)
+    pos = np.ascontiguousarray(positions, dtype=np.float64)
+    cups = np.ascontiguousarray(cup_positions, dtype=np.float64)
+    on = np.ascontiguousarray(active)
+    axis = np.ascontiguousarray(clusters.axis, dtype=np.float64)
+    k = np.asarray(K, dtype=np.float64)
+
+    def run(a: int, b: int) -> tuple[np.ndarray, ...]:
+        part = posed_object_scores(
+            rot[a:b], pos[a:b], cups, on[a:b], clusters.labels, clusters.distance, axis, k
+        )
+        # A slice's listed rows count from its start.
+        return (*part[:4], part[4] + a, part[5])
+
+    # Row by row: slices of rows in threads give the same answers (planner/threads.py).
+    parts = map_slices(run, on.shape[0], PARALLEL_MIN_ROWS)
+    found = (
+        parts[0]
+        if len(parts) == 1
+        else tuple(np.concatenate([p[j] for p in parts]) for j in range(6))
+    )
+
+    def rows_of(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        centers = cup_centers(rot[rows], pos[rows], cups)
+        return centers, _lookup(clusters.labels, centers, K, 0.0).astype(np.int64) * active[rows]
+
+    return _finish_scores(found, rows_of, clusters)
+
+
+PARALLEL_MIN_ROWS = 8192
+"""Fewest rows per thread of the compiled scores (0.05-0.15 us a row for 2-16 cups)."""
+
+
+def _finish_scores(
+    found: tuple[np.ndarray, ...],
+    rows_of: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    clusters: Clusters,
+) -> tuple[np.ndarray, np.ndarray]:
+    """n_obj and scores from the compiled loop's outputs (``object_scores``), after the
+    objects under three or more cups get their alignment. ``rows_of(rows)``: the (R, n, 3)
+    centres and (R, n) objects of those rows."""
+    n_obj, jd_jv, jo_sum, jo_cnt, need_row, need_cup = found
+    if need_row.size:
+        # Objects under three or more cups: their principal direction by numpy's eigh, cup by
+        # cup.
+        held = np.unique(need_row)
+        centers, lab = rows_of(held)
+        at = np.searchsorted(held, need_row)
+        for i in np.unique(need_cup):
+            sel = need_cup == i
+            rows, local = need_row[sel], at[sel]
+            member = lab[local] == lab[local, i][:, None]
+            p = _principal_axis(member, centers[local])
+            o = clusters.axis[lab[local, i]]
+            jo_sum[rows] += np.abs(np.einsum("ca,ca->c", o, p))
+            jo_cnt[rows] += 1
+    scores = np.zeros((n_obj.shape[0], 3))
     scores[:, :2] = jd_jv
     scores[:, 2] = np.where(jo_cnt > 0, jo_sum / np.maximum(jo_cnt, 1), 0.0)
     return n_obj.astype(np.int64), scores

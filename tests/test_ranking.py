@@ -200,3 +200,49 @@ def test_lexsort2_is_numpys_two_key_lexsort() -> None:
             primary[: n // 3][primary[: n // 3] == 0.0] = -0.0
         secondary = np.round(rng.uniform(-3, 0, n), int(rng.integers(0, 3)))
         assert np.array_equal(lexsort2(secondary, primary), np.lexsort((secondary, primary)))
+
+
+def _random_poses(rng: np.random.Generator, c: int) -> tuple[np.ndarray, np.ndarray]:
+    """(c, 3, 3) random rotations and (c, 3) positions about 1 m in front of ``K``'s camera."""
+    q = rng.normal(size=(c, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    rot = np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=1,
+    )
+    pos = np.column_stack([rng.uniform(-0.4, 0.4, (c, 2)), rng.uniform(0.8, 1.2, c)])
+    return rot, pos
+
+
+@pytest.mark.parametrize("n_cups", [2, 16])
+@pytest.mark.parametrize("threads", ["1", "3"])
+def test_posed_scores_are_those_of_the_centres(
+    monkeypatch: pytest.MonkeyPatch, n_cups: int, threads: str
+) -> None:
+    """evaluate_posed (centres made row by row, slices in threads) gives evaluate's answers,
+    bit for bit, with objects under one, two and three or more cups and cups off the image."""
+    from planner import ranking
+    from planner import threads as thr
+    from planner.normal_check import cup_centers
+    from planner.ranking import evaluate_posed
+
+    monkeypatch.setenv(thr.THREADS_ENV, threads)
+    monkeypatch.setattr(ranking, "PARALLEL_MIN_ROWS", 64)
+    rng = np.random.default_rng(n_cups)
+    g = int(np.ceil(np.sqrt(n_cups)))
+    cups = np.array([[0.02 * (i % g), 0.02 * (i // g), 0.0] for i in range(n_cups)])
+    rot, pos = _random_poses(rng, 500)
+    active = rng.random((500, n_cups)) < 0.8
+    c = two_objects()
+    n_ref, s_ref = evaluate(cup_centers(rot, pos, cups), active, c, K)
+    n_obj, s = evaluate_posed(rot, pos, cups, active, c, K)
+    assert np.array_equal(n_obj, n_ref) and np.array_equal(s, s_ref)
+    assert {1, 2} <= set(n_ref.tolist())  # rows on one object and on two
+    assert (n_ref == 0).any() or n_cups == 16  # and two-cup rows wholly off the image
+    if n_cups == 16:
+        assert (s_ref[:, 2] > 0).any()  # alignments of objects under three or more cups
