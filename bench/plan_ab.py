@@ -6,8 +6,9 @@ importing ``planner`` from ``--base`` (an older checkout, e.g. ``git worktree ad
 REV``) and one from this tree, take turns planning the same scene with the same gripper
 (alternating which goes first). Scenes: the real Suction FCN scene, the built-in bin,
 ``make run``'s generated boxes bin, the boxes bin of seed 0 with its true map, and seed 7
-seen from 0.8 m and 0.55 m. Prints the median total and the normal check's and the ranking's
-medians for each.
+seen from 0.8 m and 0.55 m, each with two and four cups; the 16-cup array on the real scene
+and on ``make run``'s bin (three plans each). Prints the median total and the normal check's
+and the ranking's medians for each.
 
 Run: ``.venv/bin/python bench/plan_ab.py --base /tmp/base [--runs 9]``. Not part of the tests.
 """

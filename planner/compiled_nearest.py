@@ -98,15 +98,20 @@ def nearest_checks(
     words, column, lo, dims and cube of a :class:`planner.normal_bound.NormalBound` (no
     words: none); a cup it rules out fails without its nearest-point search.
 
-    Returns contact (C, n) int64 (-1: none or not checked, and unspecified for a failed
-    cup, whose contact the check does not keep), ok (C, n), checked (C, n), alive (C,) and
-    no_contact (C,) bool, and how many cups the bound failed.
+    Returns contact (A, n) int64 of the A candidates left alive, in order (-1: none or not
+    checked, and unspecified for a failed cup, whose contact the check does not keep), ok
+    (C, n), checked (C, n), alive (C,) and no_contact (C,) bool, and how many cups the bound
+    failed. Only alive rows get a contact row: a (C, n) one filled with -1 for all took 8 ms
+    of every chunk of 246k 16-cup candidates, most of which die at their first cup.
     """
     words, column, b_lo, b_dims, b_cube = bound
     use_bound = words.shape[0] > 0
     n_c = orientation.size
     n_cups = cup_positions.shape[0]
-    contact = np.full((n_c, n_cups), -1, np.int64)
+    # Row ``slot`` is the next alive candidate's; a dropped candidate's row is reused, so
+    # the pages beyond the survivors' are never touched.
+    contact = np.empty((n_c, n_cups), np.int64)
+    slot = 0
     ok = np.zeros((n_c, n_cups), np.bool_)
     checked = np.zeros((n_c, n_cups), np.bool_)
     alive = np.ones(n_c, np.bool_)
@@ -123,6 +128,8 @@ def nearest_checks(
                 n_active += 1
         n_ok = 0
         seen = 0
+        for i in range(n_cups):
+            contact[slot, i] = -1
         for i in range(n_cups):
             if not (mask[r] >> i) & 1:
                 continue
@@ -169,7 +176,7 @@ def nearest_checks(
                 best_j = order[best_j]
             good = False
             if best_j >= 0:
-                contact[r, i] = best_j
+                contact[slot, i] = best_j
                 cos = -(normals[best_j, 0] * a0 + normals[best_j, 1] * a1 + normals[best_j, 2] * a2)
                 good = cos >= cos_tol
             else:
@@ -184,7 +191,9 @@ def nearest_checks(
             elif not good:
                 alive[r] = False
                 break
-    return contact, ok, checked, alive, no_contact, ruled_out
+        if alive[r]:
+            slot += 1
+    return contact[:slot].copy(), ok, checked, alive, no_contact, ruled_out
 
 
 @njit(cache=True)

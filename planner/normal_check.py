@@ -137,10 +137,11 @@ def _verdicts(
     no_contact: np.ndarray,
     rule: NormalRule,
     ruled_out: int = 0,
+    compact: bool = False,
 ) -> CheckedCandidates:
     """The check's result from its per-cup findings: (C, n) contact, ok and checked cups (only
     active ones are checked), (C,) alive (not dropped on the way) and no_contact (a checked cup
-    touched nothing)."""
+    touched nothing). ``compact``: ``contact`` holds the alive rows' only, in order."""
     min_cups, relax = rule.min_cups, rule.relax
     n_cups = contact.shape[1]
     # Cups checked and found wanting; unchecked cups of a dropped candidate are not blamed.
@@ -154,9 +155,15 @@ def _verdicts(
         kept = Candidates(
             take_rows(cands.orientation, keep), take_rows(cands.cell, keep), new_mask[keep]
         )
+        if compact:
+            # keep is within alive: pick its rows among the alive ones.
+            on = take_rows(ok_cups, alive)
+            kept_contact = take_rows(np.where(on, contact, -1), take_rows(keep, alive))
+        else:
+            kept_contact = take_rows(np.where(ok_cups, contact, -1), keep)
         return CheckedCandidates(
             kept,
-            take_rows(np.where(ok_cups, contact, -1), keep),
+            kept_contact,
             dropped_c,
             dropped_n,
             relaxed,
@@ -166,7 +173,7 @@ def _verdicts(
         )
     return CheckedCandidates(
         cands.take(alive),
-        take_rows(contact, alive),
+        contact if compact else take_rows(contact, alive),
         dropped_c,
         dropped_n,
         0,
@@ -311,4 +318,4 @@ def check_normals_binned(
     ]
     contact, ok, checked, alive, no_contact = joined
     ruled_out = sum(int(p[5]) for p in parts)
-    return _verdicts(cands, contact, ok, checked, alive, no_contact, rule, ruled_out)
+    return _verdicts(cands, contact, ok, checked, alive, no_contact, rule, ruled_out, True)
