@@ -16,16 +16,23 @@ import numpy as np
 
 from planner import Gripper, PlannerConfig, PlanResult, Scene, plan
 from planner.io import load_suction_fcn
+from planner.result import StageTrace
 
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "suction_fcn_demo"
 
 
-def run(scene: Scene, gripper: Gripper, config: PlannerConfig, runs: int) -> list[PlanResult]:
+def run(
+    scene: Scene, gripper: Gripper, config: PlannerConfig, runs: int
+) -> tuple[PlanResult, list[tuple[StageTrace, ...]]]:
+    """The first plan's result and every plan's stage trace. Only the traces are kept: holding
+    every result (each with its artifacts, 5-50 MB) made each plan allocate fresh pages, and
+    the first stage took twice its time in page faults (6.7 against 3.3 ms on this scene)."""
     plan(scene, gripper, config)  # warm caches (offline map, imports)
-    out = []
-    for _ in range(runs):
-        out.append(plan(scene, gripper, config))
-    return out
+    first = plan(scene, gripper, config)
+    traces = [first.trace]
+    for _ in range(runs - 1):
+        traces.append(plan(scene, gripper, config).trace)
+    return first, traces
 
 
 def wall(scene: Scene, gripper: Gripper, config: PlannerConfig, runs: int) -> list[float]:
@@ -38,15 +45,17 @@ def wall(scene: Scene, gripper: Gripper, config: PlannerConfig, runs: int) -> li
     return times
 
 
-def report(label: str, results: list[PlanResult], totals: list[float]) -> float:
-    names = [s.name for s in results[0].trace]
+def report(
+    label: str, first: PlanResult, traces: list[tuple[StageTrace, ...]], totals: list[float]
+) -> float:
+    names = [s.name for s in traces[0]]
     print(
-        f"\n{label}  ({len(results)} runs; best: {results[0].kind}, "
-        f"{results[0].ranked.count if results[0].ranked else 0} grasps)"
+        f"\n{label}  ({len(traces)} runs; best: {first.kind}, "
+        f"{first.ranked.count if first.ranked else 0} grasps)"
     )
     print(f"  {'stage':<14s} {'median ms':>10s} {'p10':>8s} {'p90':>8s}")
     for name in names:
-        ms = [r.stage(name).ms for r in results]
+        ms = [next(s.ms for s in t if s.name == name) for t in traces]
         print(
             f"  {name:<14s} {statistics.median(ms):>10.2f} {np.percentile(ms, 10):>8.2f} "
             f"{np.percentile(ms, 90):>8.2f}"
@@ -56,7 +65,7 @@ def report(label: str, results: list[PlanResult], totals: list[float]) -> float:
         f"  {'total (wall)':<14s} {med:>10.2f} {np.percentile(totals, 10):>8.2f} "
         f"{np.percentile(totals, 90):>8.2f}"
     )
-    contact = [s for r in results for s in r.trace if s.name == "contact"]
+    contact = [s for t in traces for s in t if s.name == "contact"]
     if contact:
         # The contact stage's budget is 5 ms on this scene with two_cup (median).
         ms = [s.ms for s in contact]
@@ -83,14 +92,14 @@ def main() -> int:
     medians = {}
     for name in ("two_cup", "four_cup", "array_4x4"):
         g = Gripper.load(name)
-        res = run(scene, g, cfg, args.runs)
-        medians[name] = report(f"sparse  {name}", res, wall(scene, g, cfg, args.runs))
+        first, traces = run(scene, g, cfg, args.runs)
+        medians[name] = report(f"sparse  {name}", first, traces, wall(scene, g, cfg, args.runs))
     if args.dense_runs < 1:  # --dense-runs 0: the sparse engine only
         return 0
     g = Gripper.load("two_cup")
     dcfg = cfg.with_(engine="dense")
-    dres = run(scene, g, dcfg, args.dense_runs)
-    dense = report("dense   two_cup", dres, [r.total_ms for r in dres])
+    dfirst, dtraces = run(scene, g, dcfg, args.dense_runs)
+    dense = report("dense   two_cup", dfirst, dtraces, [sum(s.ms for s in t) for t in dtraces])
     ratio = dense / medians["two_cup"]
     print(
         f"\ndense/sparse two_cup total: {dense:.0f} ms / {medians['two_cup']:.1f} ms = {ratio:.0f}x"
