@@ -195,3 +195,28 @@ def test_work_that_would_run_for_minutes_is_refused(two_cup: Gripper) -> None:
     wide = np.tile(np.array([[[50, 0, 0], [-50, 0, 0]]]), (10, 1, 1))
     with pytest.raises(ResourceLimitError, match="multiply-adds"):
         dense_candidates(small, wide, 50, 2)
+
+
+@pytest.mark.parametrize("name", ["two_cup", "four_cup", "array_4x4"])
+def test_the_dense_table_and_the_sorted_keys_find_the_same_hits(
+    monkeypatch: pytest.MonkeyPatch, real_scene: Scene, name: str
+) -> None:
+    """The engine looks cells up in a dense occupancy table (every cup at once, branch-free)
+    or, for a grid too large for one, by binary search in the occupied cells' keys (cup by
+    cup, stopping early): the same hits in the same order, on the real scene's grid."""
+    import planner.engines as engines
+    from planner.orientations import sample_orientations
+    from planner.points import affordable_points
+    from planner.voxel_grid import voxelize
+
+    cfg = PlannerConfig()
+    g = Gripper.load(name)
+    pts = affordable_points(real_scene, cfg)
+    grid = voxelize(pts.points, cfg.voxel_size, cfg.min_points_per_voxel)
+    orients = sample_orientations(pts.normals, g.cup_positions, cfg)
+    offsets = kernel_offsets(orients.rotations, g.cup_positions, cfg.voxel_size)
+    h = half_size(g, cfg.voxel_size)
+    with_table = sparse_candidates(grid, offsets, h, cfg.min_cups)
+    monkeypatch.setattr(engines, "_table_limit", lambda work, max_bytes: -1)
+    with_keys = sparse_candidates(grid, offsets, h, cfg.min_cups)
+    assert with_table.count > 1000 and same(with_table, with_keys)
