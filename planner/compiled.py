@@ -38,6 +38,12 @@ def _occupied(lin: np.int64, table: np.ndarray, keys: np.ndarray) -> bool:
     return lo < keys.size and keys[lo] == lin
 
 
+BRANCH_FREE_MIN_CUPS = 8
+"""Fewest cups for which :func:`anchored_hits` looks every cup of an anchor up at once (with
+a dense table). Measured on the real scene and `make run`'s bin, one thread: 16 cups 7-13 %
+faster than the early-out loops, 4 cups 16 % slower, 2 cups the same."""
+
+
 @njit(cache=True, nogil=True)
 def anchored_hits(
     lin_o: np.ndarray,
@@ -74,7 +80,7 @@ def anchored_hits(
     out_b = np.empty(cap, np.int64)
     n = 0
     over = False
-    dense = table.size > 0
+    dense = table.size > 0 and n_cups >= BRANCH_FREE_MIN_CUPS
     for k in range(n_orient):
         if over:
             break
@@ -86,9 +92,9 @@ def anchored_hits(
                 base = lin_o[m] - off_lin[k, i]
                 if dense:
                     # Every cup at once, without a branch per look-up: on a surface's edges
-                    # which cups are occupied is a coin toss, and the mispredicted branches
-                    # of the loops below cost more than looking all 16 up (12 % of the
-                    # 16-cup array's search); the same hits.
+                    # which cups are occupied is a coin toss, and for many cups the
+                    # mispredicted branches of the loops below cost more than looking all
+                    # of them up (see BRANCH_FREE_MIN_CUPS); the same hits.
                     bits = np.int64(0)
                     for j in range(n_cups):
                         bits |= np.int64(table[base + off_lin[k, j]]) << j

@@ -201,9 +201,9 @@ def test_work_that_would_run_for_minutes_is_refused(two_cup: Gripper) -> None:
 def test_the_dense_table_and_the_sorted_keys_find_the_same_hits(
     monkeypatch: pytest.MonkeyPatch, real_scene: Scene, name: str
 ) -> None:
-    """The engine looks cells up in a dense occupancy table (every cup at once, branch-free)
-    or, for a grid too large for one, by binary search in the occupied cells' keys (cup by
-    cup, stopping early): the same hits in the same order, on the real scene's grid."""
+    """The engine looks cells up in a dense occupancy table (for 16 cups every cup at once,
+    branch-free) or, for a grid too large for one, by binary search in the occupied cells'
+    keys (cup by cup, stopping early): the same hits in the same order, on the real scene."""
     import planner.engines as engines
     from planner.orientations import sample_orientations
     from planner.points import affordable_points
