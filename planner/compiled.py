@@ -253,10 +253,19 @@ def rotate_add(rotations: np.ndarray, positions: np.ndarray, cups: np.ndarray) -
     for c in range(n_c):
         for i in range(n):
             for d in range(3):
-                out[c, i, d] = (
-                    rotations[c, d, 0] * cups[i, 0]
-                    + rotations[c, d, 1] * cups[i, 1]
-                    + rotations[c, d, 2] * cups[i, 2]
-                    + positions[c, d]
-                )
+                out[c, i, d] = cup_coordinate(rotations, positions, cups, c, i, d)
     return out
+
+
+@njit(cache=True, inline="always")
+def cup_coordinate(
+    rotations: np.ndarray, positions: np.ndarray, cups: np.ndarray, c: int, i: int, d: int
+) -> float:
+    """Coordinate ``d`` of cup ``i``'s centre for pose ``c``: (R C0_i + t)_d, summed in this
+    order wherever a centre is made, so that every path gives the same values."""
+    return (
+        rotations[c, d, 0] * cups[i, 0]
+        + rotations[c, d, 1] * cups[i, 1]
+        + rotations[c, d, 2] * cups[i, 2]
+        + positions[c, d]
+    )

@@ -9,6 +9,8 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from planner.compiled import cup_coordinate
+
 
 @njit(cache=True, inline="always")
 def _pixel(p: np.ndarray, K: np.ndarray, h: int, w: int) -> tuple[int, int]:
@@ -94,8 +96,8 @@ def posed_object_scores(
     K: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`object_scores` of C posed grippers without their (C, n, 3) centres: each row's
-    centres C_i = R C0_i + t (planner/compiled.py ``rotate_add``'s arithmetic, so the same
-    values) and its cups' objects (the label at each active centre's pixel, 0 off the image
+    centres C_i = R C0_i + t (planner/compiled.py ``cup_coordinate``, as ``rotate_add``, so the
+    same values) and its cups' objects (the label at each active centre's pixel, 0 off the image
     or inactive, as planner/ranking.py ``_lookup``) are made in an (n, 3) scratch. For the
     16-cup array's 370k candidates on a bin the centres alone were 142 MB, written and read
     back. ``rotations``: (C, 3, 3); ``positions``: (C, 3) metres; ``cups``: (n, 3);
@@ -142,12 +144,7 @@ def _scores(
         if posed:
             for i in range(n):
                 for a in range(3):
-                    cc[i, a] = (
-                        rotations[c, a, 0] * cups[i, 0]
-                        + rotations[c, a, 1] * cups[i, 1]
-                        + rotations[c, a, 2] * cups[i, 2]
-                        + positions[c, a]
-                    )
+                    cc[i, a] = cup_coordinate(rotations, positions, cups, c, i, a)
                 lc[i] = 0
                 if active[c, i]:
                     row, col = _pixel(cc[i], K, h, w)
