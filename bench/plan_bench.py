@@ -1,7 +1,9 @@
 """Benchmark plan() on the real Suction FCN scene: per-stage and total medians and spreads for
 each gripper preset, and the dense (paper) engine against the sparse default.
 
-Run: ``.venv/bin/python bench/plan_bench.py [--runs 30] [--dense-runs 3]``. Not part of the tests.
+Run: ``.venv/bin/python bench/plan_bench.py [--runs 30] [--dense-runs 3] [--scene SOURCE]``.
+``--scene`` takes what ``multicup plan --scene`` takes (a Suction FCN folder, ``builtin:NAME``,
+``generated:SET[:SEED]``, an ``.npz``); the default is the real scene. Not part of the tests.
 """
 
 from __future__ import annotations
@@ -15,8 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from planner import Gripper, PlannerConfig, PlanResult, Scene, plan
-from planner.io import load_suction_fcn
+from planner.errors import MulticupError
 from planner.result import StageTrace
+from planner.scene_sources import resolve_scene
 
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "suction_fcn_demo"
 
@@ -81,9 +84,13 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--runs", type=int, default=30)
     ap.add_argument("--dense-runs", type=int, default=3)
-    ap.add_argument("--scene", default=str(REAL))
+    ap.add_argument("--scene", default=str(REAL), help="a scene source (default: the real scene)")
     args = ap.parse_args()
-    scene = load_suction_fcn(args.scene)
+    try:
+        scene = resolve_scene(args.scene)
+    except MulticupError as e:
+        print(f"plan_bench: {e}", file=sys.stderr)
+        return 2
     cfg = PlannerConfig()
     print(
         f"scene {scene.name} {scene.shape}, defaults (voxel {cfg.voxel_size * 1000:g} mm, "
