@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -51,12 +52,21 @@ def read_png(path: Path) -> np.ndarray:
 def read_intrinsics(path: Path) -> np.ndarray:
     """A whitespace-separated 3x3 matrix."""
     try:
-        k = np.loadtxt(path)
+        with warnings.catch_warnings():
+            # An empty file is a warning to numpy and an empty array; the shape test below
+            # says what was wrong, so the operator sees one message, not two.
+            warnings.simplefilter("ignore", UserWarning)
+            k = np.loadtxt(path, ndmin=2)
     except (OSError, ValueError, IndexError) as exc:
         raise InputFileError(
             f"intrinsics {str(path)!r}: unreadable ({exc}), "
             "expected a 3x3 whitespace-separated matrix"
         ) from exc
+    if k.size == 0:
+        raise InputFileError(
+            f"intrinsics {str(path)!r}: the file holds no numbers, "
+            "expected a 3x3 whitespace-separated matrix"
+        )
     if k.shape != (3, 3):
         raise InputFileError(f"intrinsics {str(path)!r}: found shape {k.shape}, expected 3x3")
     return k

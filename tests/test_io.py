@@ -90,3 +90,21 @@ def test_corrupt_results_and_mismatched_images(tmp_path: Path, real_dir: Path) -
     Image.fromarray(np.zeros((10, 10), np.uint16)).save(folder / "test-background.depth.png")
     with pytest.raises(InputFileError, match="image shapes"):
         load_suction_fcn(folder)
+
+
+@pytest.mark.parametrize(
+    ("text", "why"),
+    [("", "no numbers"), ("1 0 0\n0 1 0\n", r"shape \(2, 3\)"), ("1 2 x\n", "unreadable")],
+)
+def test_bad_intrinsics_file_names_the_problem_without_a_warning(
+    tmp_path: Path, real_dir: Path, text: str, why: str
+) -> None:
+    import warnings
+
+    folder = tmp_path / "fcn"
+    shutil.copytree(real_dir, folder)
+    (folder / "test-camera-intrinsics.txt").write_text(text)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(InputFileError, match=rf"test-camera-intrinsics\.txt.*{why}"):
+            load_suction_fcn(folder)
