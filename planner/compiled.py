@@ -253,19 +253,27 @@ def rotate_add(rotations: np.ndarray, positions: np.ndarray, cups: np.ndarray) -
     for c in range(n_c):
         for i in range(n):
             for d in range(3):
-                out[c, i, d] = cup_coordinate(rotations, positions, cups, c, i, d)
+                out[c, i, d] = cup_coordinate(rotations, c, positions, c, cups, i, d)
     return out
 
 
 @njit(cache=True, inline="always")
 def cup_coordinate(
-    rotations: np.ndarray, positions: np.ndarray, cups: np.ndarray, c: int, i: int, d: int
+    rotations: np.ndarray,
+    k: int,
+    positions: np.ndarray,
+    c: int,
+    cups: np.ndarray,
+    i: int,
+    d: int,
 ) -> float:
-    """Coordinate ``d`` of cup ``i``'s centre for pose ``c``: (R C0_i + t)_d, summed in this
-    order wherever a centre is made, so that every path gives the same values."""
+    """Coordinate ``d`` of cup ``i``'s centre with rotation ``k`` and position ``c``:
+    (R_k C0_i + t_c)_d, summed in this order wherever a centre is made, so that every path
+    gives the same values. (A pose's rotation and position share a row, except in the normal
+    check, which indexes the orientations' rotations by each candidate's orientation.)"""
     return (
-        rotations[c, d, 0] * cups[i, 0]
-        + rotations[c, d, 1] * cups[i, 1]
-        + rotations[c, d, 2] * cups[i, 2]
+        rotations[k, d, 0] * cups[i, 0]
+        + rotations[k, d, 1] * cups[i, 1]
+        + rotations[k, d, 2] * cups[i, 2]
         + positions[c, d]
     )

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from planner.compiled import cup_coordinate
 from planner.compiled_bound import cube_of, may_pass
 
 
@@ -120,8 +121,8 @@ def nearest_checks(
     ruled_out = 0
     c = np.empty(3)
     for r in range(n_c):
-        rot = rotations[orientation[r]]
-        a0, a1, a2 = rot[0, 2], rot[1, 2], rot[2, 2]
+        o = orientation[r]
+        a0, a1, a2 = rotations[o, 0, 2], rotations[o, 1, 2], rotations[o, 2, 2]
         n_active = 0
         for i in range(n_cups):
             if (mask[r] >> i) & 1:
@@ -135,14 +136,9 @@ def nearest_checks(
                 continue
             seen += 1
             for d in range(3):
-                c[d] = (
-                    rot[d, 0] * cup_positions[i, 0]
-                    + rot[d, 1] * cup_positions[i, 1]
-                    + rot[d, 2] * cup_positions[i, 2]
-                    + tcp[r, d]
-                )
+                c[d] = cup_coordinate(rotations, o, tcp, r, cup_positions, i, d)
             checked[r, i] = True
-            if use_bound and not may_pass(c, column[orientation[r]], words, b_lo, b_dims, b_cube):
+            if use_bound and not may_pass(c, column[o], words, b_lo, b_dims, b_cube):
                 # Fails either way; the search would only have said why.
                 ruled_out += 1
                 if not touches(c, (points, starts, lo, dims, cell), tol2):

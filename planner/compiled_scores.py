@@ -144,7 +144,7 @@ def _scores(
         if posed:
             for i in range(n):
                 for a in range(3):
-                    cc[i, a] = cup_coordinate(rotations, positions, cups, c, i, a)
+                    cc[i, a] = cup_coordinate(rotations, c, positions, c, cups, i, a)
                 lc[i] = 0
                 if active[c, i]:
                     row, col = _pixel(cc[i], K, h, w)
