@@ -144,6 +144,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     x.add_argument("--config", help="planner config TOML file")
     x.add_argument(
         "--affordance",
+        # Checked here, before any bin is generated ("file" is the bin's own map, as truth).
+        type=_affordance_arg("truth", "file", "analytic"),
         default="truth",
         help="the map the planner gets: truth (the bin's ground truth), analytic, learned or "
         "learned:FILE; lifts are judged on the true meshes either way",

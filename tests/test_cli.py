@@ -95,3 +95,15 @@ def test_sim_cell_refuses_a_bad_valve_settle_time(
     assert multicup(["sim-cell", "--valve-settle", settle]) == 2
     err = capsys.readouterr().err
     assert "--valve-settle" in err and "[0, 10]" in err and "Traceback" not in err
+
+
+def test_experiment_refuses_an_unknown_affordance_before_any_bin(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "experiment"
+    with pytest.raises(SystemExit) as stop:
+        main(["experiment", "--affordance", "bogus", "--trials", "1", "--out", str(out)])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert "--affordance" in err and "'bogus'" in err and "learned:FILE" in err
+    assert not out.exists()
