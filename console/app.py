@@ -65,16 +65,23 @@ class ConsoleApp(ConsoleNames, SessionListener):
         live: bool = False,
         camera_hz: float = 2.0,
         planner: str = "inprocess",
+        affordance: str = "scene",
     ) -> None:
         """``live``: plan the cell's camera stream (``multicup/<cell>/camera/depth``), every
         new frame at once, instead of a stored scene; with the embedded simulated cell its
         camera publishes ``scene_source``'s bin at ``camera_hz`` frames per second.
         ``planner``: ``"inprocess"`` plans here; ``"zenoh"`` sends every plan to the cell's
-        planner service (``multicup planner serve``), with the same screens."""
+        planner service (``multicup planner serve``), with the same screens.
+        ``affordance``: the map planned on from the start (the *Affordance map* selector's
+        choices, "file" for the scene's own, or learned:FILE)."""
         import viser
+
+        from console.session_planning import checked_affordance
 
         if planner not in PLANNERS:
             raise MulticupError(f"planner: found {planner!r}, expected one of {PLANNERS}")
+        # Before the simulated cell starts: a bad name or model file leaves nothing running.
+        affordance = checked_affordance(affordance)
         cell = cell or CellConfig.load()
         scene, bin_sim = load_source(scene_source)
         sources = (
@@ -120,6 +127,7 @@ class ConsoleApp(ConsoleNames, SessionListener):
             listener=self,
             planner=plans,
         )
+        self.session.use_affordance(affordance)
         self._drawn_scene: Scene | None = None
         self.server = viser.ViserServer(host=host, port=port, label="multicup", verbose=False)
         self.server.scene.set_up_direction("+z")

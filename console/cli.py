@@ -44,6 +44,12 @@ def add_console_parser(sub: Any) -> None:
         help="plan in this process (default), or send every plan to the cell's planner "
         "service (zenoh: start `multicup planner serve --cell NAME` first)",
     )
+    p.add_argument(
+        "--affordance",
+        default="scene",
+        help="the map planned on from the start: scene (the scene's own, default; or file), "
+        "analytic, learned or learned:FILE (the Planner tab's selector changes it)",
+    )
     p.set_defaults(func=_cmd_console)
 
 
@@ -68,6 +74,7 @@ def _cmd_console(args: Any) -> int:
         live=args.live,
         camera_hz=args.camera_hz,
         planner=args.planner,
+        affordance=args.affordance,
     )
     print(
         f"multicup console on http://{args.host}:{args.port}  (scene {app.scene.name}, cell "

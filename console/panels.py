@@ -157,7 +157,7 @@ class Panels:
                 "Gripper", tuple(preset_names()), initial_value=session.gripper.name
             )
             self.dd_affordance = g.add_dropdown(
-                "Affordance map", session.AFFORDANCES, initial_value=session.affordance
+                "Affordance map", session.affordances, initial_value=session.affordance
             )
             c = session.config
             self.sl_voxel = g.add_slider("Voxel size (mm)", 3.0, 12.0, 0.5, c.voxel_size * 1000)

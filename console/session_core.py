@@ -101,6 +101,9 @@ class SessionCore(ABC):
         # The affordance map planned on: "scene" (the scene's own: the file's, or a generated
         # bin's ground truth), "analytic" or "learned"; base_scene keeps the scene's own map.
         self.affordance = "scene"
+        # A learned:FILE map chosen at start (``multicup console --affordance``) joins the
+        # selector's choices.
+        self.extra_affordances: tuple[str, ...] = ()
         self.base_scene = scene
         # One lock for every decision that may start a pick, so that a lost holder and an
         # auto step cannot interleave between the check and the approval.

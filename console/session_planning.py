@@ -25,10 +25,34 @@ AUTO_LOOKAHEAD = 20
 """Auto mode and the first selection look for a reachable grasp among this many."""
 
 
+def checked_affordance(name: str) -> str:
+    """An affordance map's name as the console keeps it: one of
+    :attr:`PlanningSession.AFFORDANCES`, "file" as "scene" (the scene's own), or learned:FILE,
+    whose model is loaded here. Raises :class:`MulticupError` for another name or a model
+    file that does not load."""
+    from planner.affordance_net import LEARNED_PREFIX, get_model, parse_learned
+
+    name = "scene" if name == "file" else name
+    if name.startswith(LEARNED_PREFIX + ":"):
+        get_model(parse_learned(name))
+    elif name not in PlanningSession.AFFORDANCES:
+        raise MulticupError(
+            f"affordance: found {name!r}, expected one of "
+            f"{', '.join(PlanningSession.AFFORDANCES)}, file or learned:FILE"
+        )
+    return name
+
+
 class PlanningSession(SessionCore):
     """Planning and selection on top of :class:`~console.session_core.SessionCore`."""
 
     AFFORDANCES = ("scene", "analytic", "learned")
+
+    @property
+    def affordances(self) -> tuple[str, ...]:
+        """The maps the selector offers: :attr:`AFFORDANCES` and a learned:FILE chosen at
+        start."""
+        return self.AFFORDANCES + self.extra_affordances
 
     def start(self) -> None:
         """Plan the first scene (non-blocking)."""
@@ -215,8 +239,8 @@ class PlanningSession(SessionCore):
         estimate or the learned one (:mod:`planner.affordance_net`); re-plans."""
         if name == self.affordance:
             return
-        if name not in self.AFFORDANCES:
-            raise MulticupError(f"affordance: found {name!r}, expected one of {self.AFFORDANCES}")
+        if name not in self.affordances:
+            raise MulticupError(f"affordance: found {name!r}, expected one of {self.affordances}")
         self.arbiter.check(client, "change the affordance map")
         self._check_idle("change the affordance map")
         with self._lock:
@@ -228,6 +252,20 @@ class PlanningSession(SessionCore):
         )
         self.listener.state_changed()
         self.replan()
+
+    def use_affordance(self, name: str) -> None:
+        """The map planned on from the start (``multicup console --affordance``), before
+        :meth:`start`: one of :attr:`AFFORDANCES`, "file" (the scene's own, as "scene") or
+        learned:FILE, whose model is loaded here so that a bad file fails before any plan.
+
+        Raises :class:`MulticupError` for another name or a model file that does not load."""
+        name = checked_affordance(name)
+        if name not in self.AFFORDANCES:
+            self.extra_affordances = (name,)
+        with self._lock:
+            self.affordance = name
+            self.scene = self._with_affordance(self.base_scene)
+            self.scene_id = self._new_scene_id(self.scene)
 
     def _set_scene(self, scene: Scene, label: str, client: int) -> None:
         self.base_scene = scene

@@ -107,3 +107,13 @@ def test_experiment_refuses_an_unknown_affordance_before_any_bin(
     err = capsys.readouterr().err
     assert "--affordance" in err and "'bogus'" in err and "learned:FILE" in err
     assert not out.exists()
+
+
+def test_console_refuses_an_unknown_affordance_before_anything_starts(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from console.cli import main as multicup
+
+    assert multicup(["console", "--affordance", "magic", "--port", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "'magic'" in err and "learned:FILE" in err and "Traceback" not in err

@@ -468,3 +468,45 @@ def test_a_failed_plan_blocks_approval_until_a_plan_succeeds(made: Rig) -> None:
     s.approve(6)
     s.cycle_thread.join(30)
     assert len(made.bridge.called("approve")) == 1
+
+
+def test_the_map_chosen_at_start_is_planned_and_joins_the_choices(
+    cell: CellConfig, reach: Any, tmp_path: Any
+) -> None:
+    from planner.affordance_net import DEFAULT_MODEL_PATH
+
+    scene, bin_sim = load_source("builtin:two_boxes")
+    s = OperatorSession(
+        cell,
+        FakeBridge(cell),  # type: ignore[arg-type]
+        FakeAudit(),  # type: ignore[arg-type]
+        scene,
+        "builtin:two_boxes",
+        bin_sim=bin_sim,
+        sim=FakeSim(),
+        reach=reach,
+    )
+    try:
+        with pytest.raises(MulticupError, match="learned:FILE"):
+            s.use_affordance("magic")
+        junk = tmp_path / "junk.pt"
+        junk.write_bytes(b"not a model")
+        with pytest.raises(MulticupError, match=r"junk\.pt"):
+            s.use_affordance(f"learned:{junk}")
+        assert s.affordance == "scene" and s.affordances == s.AFFORDANCES
+        named = f"learned:{DEFAULT_MODEL_PATH}"
+        s.use_affordance(named)
+        assert s.affordance == named and s.affordances == (*s.AFFORDANCES, named)
+        learned = s.scene.affordance.copy()
+        assert not np.array_equal(learned, scene.affordance)
+        s.start()
+        assert wait_for(lambda: plans(s) > 0)
+        assert s.take_control(1)
+        s.set_affordance(1, "scene")
+        assert np.array_equal(s.scene.affordance, scene.affordance)
+        s.set_affordance(1, named)
+        assert np.array_equal(s.scene.affordance, learned)
+        s.use_affordance("file")
+        assert s.affordance == "scene"
+    finally:
+        s.close()
