@@ -152,10 +152,16 @@ def write_report(
         plt.close(fig)
         paths.append(out / "pr.png")
     if grasps:
-        md += ["", "| map | gripper | grasp | active cups | active cups on FCN >= 0.5 |"]
-        md += ["|---|---|---|---|---|"]
         md += [
-            f"| {g.map} | {g.gripper} | {g.kind} | {g.active} | {g.active_in_fcn} |" for g in grasps
+            "",
+            "| map | gripper | best grasp | active cups | active cups on FCN >= 0.5 | grasps "
+            "| first with every active cup on FCN >= 0.5 |",
+        ]
+        md += ["|---|---|---|---|---|---|---|"]
+        md += [
+            f"| {g.map} | {g.gripper} | {g.kind} | {g.active} | {g.active_in_fcn} | {g.grasps} "
+            f"| {f'rank {g.first_all_in_fcn}' if g.first_all_in_fcn else 'none'} |"
+            for g in grasps
         ]
     paths[2].write_text("\n".join(md) + "\n")
     return paths

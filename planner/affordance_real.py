@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from planner.affordance_topk import top_points
+from planner.result import Grasp
 from planner.scene import Scene
 
 FCN_THRESHOLD = 0.5
@@ -96,13 +97,17 @@ def suction_fcn_foreground(folder: str | Path) -> np.ndarray:
 @dataclass(frozen=True)
 class GraspAgreement:
     """The planner's best grasp on a real scene with one map: its kind, how many cups are on,
-    and how many of those lie where the FCN map is at least 0.5."""
+    and how many of those lie where the FCN map is at least 0.5; and among all its grasps
+    (``grasps`` of them, best first), the rank (1 = the best) of the first whose active cups
+    all lie there, 0 when none does."""
 
     map: str
     gripper: str
     kind: str
     active: int
     active_in_fcn: int
+    grasps: int = 0
+    first_all_in_fcn: int = 0
 
 
 def grasp_in_fcn(
@@ -116,17 +121,32 @@ def grasp_in_fcn(
 
     gripper = Gripper.load(gripper_name)
     result = plan(scene.with_affordance(affordance), gripper, PlannerConfig())
-    g = result.best
-    if g is None:
+    grasps = result.grasps
+    if not grasps:
         return GraspAgreement(map_name, gripper.name, "none", 0, 0)
-    cups = g.cup_centers[g.active_cups]
-    uv = np.rint(project(cups, scene.K)).astype(int)
     h, w = scene.shape
-    inside = 0
-    for u, v in uv:
-        if 0 <= v < h and 0 <= u < w and scene.affordance[v, u] >= FCN_THRESHOLD:
-            inside += 1
-    return GraspAgreement(map_name, gripper.name, g.kind, len(cups), inside)
+
+    def inside(g: Grasp) -> int:
+        uv = np.rint(project(g.cup_centers[g.active_cups], scene.K)).astype(int)
+        return sum(
+            1
+            for u, v in uv
+            if 0 <= v < h and 0 <= u < w and scene.affordance[v, u] >= FCN_THRESHOLD
+        )
+
+    counts = [inside(g) for g in grasps]
+    first = next(
+        (
+            k + 1
+            for k, (g, n) in enumerate(zip(grasps, counts, strict=True))
+            if n == len(g.active_cups)
+        ),
+        0,
+    )
+    best = grasps[0]
+    return GraspAgreement(
+        map_name, gripper.name, best.kind, len(best.active_cups), counts[0], len(grasps), first
+    )
 
 
 def multi_grasp_rate(
