@@ -137,7 +137,7 @@ def anchored_hits(
                 n += 1
         if n - start > 1 and n_cups - min_cups > 0:
             # A TCP has one anchor, so the keys of one orientation are distinct.
-            order = np.argsort(out_t[start:n]) + start
+            order = radix_order(out_t[start:n]) + start
             out_m[start:n] = out_m[order]
             out_i[start:n] = out_i[order]
             out_b[start:n] = out_b[order]
@@ -146,6 +146,44 @@ def anchored_hits(
         for d in range(3):
             cell[r, d] = cells_o[out_m[r], d] - offsets[out_k[r], out_i[r], d]
     return out_k[:n], cell, out_b[:n], over
+
+
+RADIX_BITS = 11
+"""Bits of one digit of :func:`radix_order` (2048 buckets: two passes cover the linear cell
+indices of a few million padded cells)."""
+
+
+@njit(cache=True)
+def radix_order(keys: np.ndarray) -> np.ndarray:
+    """The (n,) int64 order that sorts (n,) int64 ``keys`` (stable), by least-significant
+    digit first, :data:`RADIX_BITS` at a time, from their minimum. For the hits of one
+    orientation (a thousand or two linear cell indices) it took a quarter of numba's
+    argsort's time (the 16-cup array on `make run`'s bin: 33 against 133 ms in all)."""
+    n = keys.size
+    idx = np.arange(n)
+    if n < 2:
+        return idx
+    lo = keys.min()
+    span = keys.max() - lo
+    tmp = np.empty(n, np.int64)
+    count = np.empty((1 << RADIX_BITS) + 1, np.int64)
+    digit = (1 << RADIX_BITS) - 1
+    shift = 0
+    while True:
+        count[:] = 0
+        for j in range(n):
+            count[((keys[idx[j]] - lo) >> shift & digit) + 1] += 1
+        for d in range(1 << RADIX_BITS):
+            count[d + 1] += count[d]
+        for j in range(n):
+            e = idx[j]
+            d = (keys[e] - lo) >> shift & digit
+            tmp[count[d]] = e
+            count[d] += 1
+        idx, tmp = tmp, idx
+        shift += RADIX_BITS
+        if span >> shift == 0:
+            return idx
 
 
 @njit(cache=True, inline="always")

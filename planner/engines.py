@@ -22,7 +22,7 @@ import numpy as np
 from planner.errors import ResourceLimitError
 from planner.kernels import decimal_kernels
 from planner.short_axes import column_bounds, take_rows
-from planner.threads import map_slices, split
+from planner.threads import map_slices, split, thread_count
 from planner.voxel_grid import VoxelGrid
 
 DECIMAL_GROUP = 6
@@ -119,8 +119,23 @@ def estimate_sparse_bytes(
     what the work arrays take anyway (otherwise occupancy is looked up in the sorted keys)."""
     pairs = grid.n_occupied * min(n_orient, 4096)
     work = pairs * 8 * 6 + n_cups * n_cups * n_orient * 8
+    scatter = _scatter_bytes(grid.n_occupied, n_cups, max_bytes)
+    if scatter:  # the scatter search needs no occupancy table
+        return work + scatter + grid.n_occupied * 16
     padded = _cells(grid.occupied_bounds()[1], 2 * h) if grid.n_occupied else 0
     return work + (padded if padded <= _table_limit(work, max_bytes) else grid.n_occupied * 16)
+
+
+def _scatter_bytes(n_occupied: int, n_cups: int, max_bytes: int) -> int:
+    """Bytes of the scatter search's hash tables (planner/compiled_scatter.py, one per
+    thread), or 0 when the engine looks cups up instead: fewer than ``SCATTER_MIN_CUPS``
+    cups, or tables that would take over a quarter of ``max_bytes``."""
+    from planner.compiled_scatter import SCATTER_MIN_CUPS, scatter_table_bytes
+
+    if n_cups < SCATTER_MIN_CUPS:
+        return 0
+    need = scatter_table_bytes(n_occupied, n_cups) * thread_count()
+    return need if need <= max_bytes // 4 else 0
 
 
 def _table_limit(work_bytes: int, max_bytes: int) -> int:
@@ -191,7 +206,8 @@ def sparse_candidates(
     strides = np.array([pshape[1] * pshape[2], pshape[2], 1], dtype=np.int64)
     lin_o = (rel + 2 * h) @ strides
     work = grid.n_occupied * min(n_orient, 4096) * 8 * 6
-    occ = _Occupancy(lin_o, n_cells, n_cells <= _table_limit(work, max_bytes))
+    scatter = _scatter_bytes(grid.n_occupied, n_cups, max_bytes) > 0
+    occ = _Occupancy(lin_o, n_cells, not scatter and n_cells <= _table_limit(work, max_bytes))
     max_out = max_bytes // CANDIDATE_BYTES
     table = occ.table if occ.table is not None else np.zeros(0, dtype=bool)
     # Orientations whose cups sit alike relative to cup 0, once rounded to cells, have the
@@ -202,7 +218,9 @@ def sparse_candidates(
     alike = len(first) < n_orient
     searched = np.ascontiguousarray(from_cup0[first] if alike else offsets, dtype=np.int64)
     occupied = (lin_o, np.ascontiguousarray(grid.occupied, dtype=np.int64), table, occ.keys)
-    found = _hits(occupied, (np.ascontiguousarray(searched @ strides), searched), min_cups, max_out)
+    found = _hits(
+        occupied, (np.ascontiguousarray(searched @ strides), searched), min_cups, max_out, scatter
+    )
     kl, cell, bits, over = _per_orientation(found, layout_of, offsets, max_out) if alike else found
     # Many-cup grippers can anchor several candidates per (cell, orientation): the output,
     # not only the work arrays, must stay within the budget.
@@ -253,16 +271,19 @@ def _hits(
     cups: tuple[np.ndarray, np.ndarray],
     min_cups: int,
     max_out: int,
+    scatter: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-    """:func:`planner.compiled.anchored_hits` over slices of the orientations in threads,
-    joined in orientation order: the same hits in the same order as one search.
-    ``occupied``: its (lin_o, cells_o, table, keys); ``cups``: its (off_lin, offsets), whose
-    rows are the orientations.
+    """:func:`planner.compiled.anchored_hits`, or with ``scatter``
+    :func:`planner.compiled_scatter.scatter_hits` (the same hits), over slices of the
+    orientations in threads, joined in orientation order: the same hits in the same order as
+    one search. ``occupied``: its (lin_o, cells_o, table, keys); ``cups``: its (off_lin,
+    offsets), whose rows are the orientations.
 
     Each slice may find ``max_out`` divided among the slices (so that the threads together
     stay within the memory budget); a slice that finds more sends the whole search to one
     thread, which decides against ``max_out`` itself."""
     from planner.compiled import anchored_hits
+    from planner.compiled_scatter import scatter_hits
 
     lin_o, cells_o, table, keys = occupied
     off_lin, offsets = cups
@@ -272,10 +293,15 @@ def _hits(
     slices = split(n, min_chunk)
     cap = max_out // len(slices)
 
-    def run(a: int, b: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        k, cell, bits, over = anchored_hits(
-            lin_o, cells_o, off_lin[a:b], offsets[a:b], table, keys, min_cups, cap
+    def search(a: int, b: int, limit: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        if scatter:
+            return scatter_hits(lin_o, cells_o, off_lin[a:b], offsets[a:b], min_cups, limit)
+        return anchored_hits(
+            lin_o, cells_o, off_lin[a:b], offsets[a:b], table, keys, min_cups, limit
         )
+
+    def run(a: int, b: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        k, cell, bits, over = search(a, b, cap)
         return k + a, cell, bits, over
 
     if len(slices) > 1:
@@ -287,10 +313,7 @@ def _hits(
                 np.concatenate([p[2] for p in parts]),
                 False,
             )
-    found: tuple[np.ndarray, np.ndarray, np.ndarray, bool] = anchored_hits(
-        lin_o, cells_o, off_lin, offsets, table, keys, min_cups, max_out
-    )
-    return found
+    return search(0, n, max_out)
 
 
 def _per_orientation(

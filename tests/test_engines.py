@@ -220,3 +220,42 @@ def test_the_dense_table_and_the_sorted_keys_find_the_same_hits(
     monkeypatch.setattr(engines, "_table_limit", lambda work, max_bytes: -1)
     with_keys = sparse_candidates(grid, offsets, h, cfg.min_cups)
     assert with_table.count > 1000 and same(with_table, with_keys)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    n_cups=st.integers(1, 20),
+    min_cups=st.integers(1, 6),
+    n_orient=st.integers(1, 5),
+    density=st.floats(0.05, 0.7),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_the_scatter_search_finds_the_look_ups_hits(
+    n_cups, min_cups, n_orient, density, seed
+) -> None:  # type: ignore[no-untyped-def]
+    """planner/compiled_scatter.py against planner/compiled.py's look-ups on random cells and
+    cup layouts (cups that share a cell included): the same hits, masks and order."""
+    from planner.compiled import anchored_hits
+    from planner.compiled_scatter import scatter_hits
+
+    rng = np.random.default_rng(seed)
+    h = 3
+    shape = np.array([7, 6, 5])
+    pshape = shape + 4 * h
+    strides = np.array([pshape[1] * pshape[2], pshape[2], 1], dtype=np.int64)
+    cells = np.argwhere(rng.random(tuple(shape)) < density).astype(np.int64)
+    offsets = rng.integers(-h, h + 1, size=(n_orient, n_cups, 3)).astype(np.int64)
+    if n_cups > 1:
+        offsets[:, -1] = offsets[:, 0]  # two cups on one cell
+    lin_o = (cells + 2 * h) @ strides
+    off_lin = np.ascontiguousarray(offsets @ strides)
+    table = np.zeros(int(np.prod(pshape)), dtype=bool)
+    table[lin_o] = True
+    m = min(min_cups, n_cups)
+    want = anchored_hits(lin_o, cells, off_lin, offsets, table, np.sort(lin_o), m, 10**9)
+    got = scatter_hits(lin_o, cells, off_lin, offsets, m, 10**9)
+    assert not want[3] and not got[3]
+    for a, b in zip(want[:3], got[:3], strict=True):
+        assert np.array_equal(a, b)
+    if want[0].size > 3:  # an output cut short says so
+        assert scatter_hits(lin_o, cells, off_lin, offsets, m, 3)[3]
