@@ -87,17 +87,22 @@ def nearest_checks(
     min_cups: int,
     relax: bool,
     bound: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float],
+    cells: tuple[np.ndarray, np.ndarray, float],
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
     """The normal check's per-cup verdicts for C candidates, as ``check_normals`` finds them.
 
-    ``orientation``: (C,); ``tcp``: (C, 3) metres; ``mask``: (C,) active cups;
+    ``orientation``: (C,); ``tcp``: (C, 3) metres (see ``cells``); ``mask``: (C,) active cups;
     ``rotations``: (K, 3, 3); ``cup_positions``: (n, 3). ``points`` (N, 3) are the affordable
     points sorted by cube (cubes of ``cell`` metres from ``lo`` over ``dims``), ``order`` their
     original indices and ``starts`` (cubes + 1,) where each cube's run begins; ``normals``
     (N, 3) are in the original order. The nearest point within ``contact_tol`` (strictly, as
     scipy's KD-tree) must have a normal with -n . approach >= ``cos_tol``. ``bound``: the
     words, column, lo, dims and cube of a :class:`planner.normal_bound.NormalBound` (no
-    words: none); a cup it rules out fails without its nearest-point search.
+    words: none); a cup it rules out fails without its nearest-point search. ``cells``: the
+    (C, 3) int64 TCP cells, the grid's (3,) origin and voxel size (metres), from which each
+    TCP is made as ``VoxelGrid.centers`` makes it (for 2.3M 16-cup candidates the (C, 3)
+    centres took 34 ms to make and 55 MB), with ``tcp`` then (0, 3); or no cells, then
+    ``tcp`` gives the TCPs.
 
     Returns contact (A, n) int64 of the A candidates left alive, in order (-1: none or not
     checked, and unspecified for a failed cup, whose contact the check does not keep), ok
@@ -107,6 +112,9 @@ def nearest_checks(
     """
     words, column, b_lo, b_dims, b_cube = bound
     use_bound = words.shape[0] > 0
+    tcp_cell, origin, voxel = cells
+    from_cells = tcp_cell.shape[0] > 0
+    tp = np.empty((1, 3))
     n_c = orientation.size
     n_cups = cup_positions.shape[0]
     # Row ``slot`` is the next alive candidate's; a dropped candidate's row is reused, so
@@ -123,6 +131,10 @@ def nearest_checks(
     for r in range(n_c):
         o = orientation[r]
         a0, a1, a2 = rotations[o, 0, 2], rotations[o, 1, 2], rotations[o, 2, 2]
+        for d in range(3):
+            tp[0, d] = (
+                origin[d] + (np.float64(tcp_cell[r, d]) + 0.5) * voxel if from_cells else tcp[r, d]
+            )
         n_active = 0
         for i in range(n_cups):
             if (mask[r] >> i) & 1:
@@ -136,7 +148,7 @@ def nearest_checks(
                 continue
             seen += 1
             for d in range(3):
-                c[d] = cup_coordinate(rotations, o, tcp, r, cup_positions, i, d)
+                c[d] = cup_coordinate(rotations, o, tp, 0, cup_positions, i, d)
             checked[r, i] = True
             if use_bound and not may_pass(c, column[o], words, b_lo, b_dims, b_cube):
                 # Fails either way; the search would only have said why.

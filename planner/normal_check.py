@@ -267,20 +267,31 @@ def bin_points(points: np.ndarray, contact_tol: float) -> PointBins | None:
 def check_normals_binned(
     cands: Candidates,
     rotations: np.ndarray,
-    tcp: np.ndarray,
+    tcp: np.ndarray | None,
     cup_positions: np.ndarray,
     bins: PointBins,
     normals: np.ndarray,
     rule: NormalRule,
     bound: NormalBound | None = None,
+    grid_frame: tuple[np.ndarray, float] | None = None,
 ) -> CheckedCandidates:
     """:func:`check_normals` by the compiled kernel over the binned points (:func:`bin_points`),
     the same answers (planner/compiled_nearest.py). ``rotations``: (K, 3, 3) of the
     orientations the candidates index; ``tcp``: (C, 3) metres; ``normals``: (N, 3) in the
     points' own order; ``bound``: the points' :func:`planner.normal_bound.normal_bound` for
-    these rotations and this rule, which spares the searches of cups that cannot pass."""
+    these rotations and this rule, which spares the searches of cups that cannot pass.
+    ``grid_frame``: the voxel grid's (3,) origin and voxel size (metres); then ``tcp`` may be
+    None and the kernel makes each TCP from the candidate's cell, as ``VoxelGrid.centers``."""
     from planner.compiled_nearest import nearest_checks
 
+    if tcp is None:
+        if grid_frame is None:
+            raise ValueError("check_normals_binned: give the TCPs or the grid's frame")
+        origin = np.ascontiguousarray(grid_frame[0], dtype=np.float64)
+        cells = (np.ascontiguousarray(cands.cell, dtype=np.int64), origin, float(grid_frame[1]))
+        tcp = np.zeros((0, 3))
+    else:
+        cells = (np.zeros((0, 3), np.int64), np.zeros(3), 0.0)
     tcp = np.ascontiguousarray(tcp, dtype=np.float64)
     rotations = np.ascontiguousarray(rotations, dtype=np.float64)
     cup_positions = np.ascontiguousarray(cup_positions, dtype=np.float64)
@@ -308,6 +319,7 @@ def check_normals_binned(
             rule.min_cups,
             rule.relax,
             bound_args,
+            (cells[0][a:b], cells[1], cells[2]),
         )
 
     # Candidates are checked one by one: slices of them in threads give the same rows.

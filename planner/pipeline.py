@@ -244,22 +244,22 @@ def _normal_stage(
     parts = []
     for c0 in range(0, cands.count, chunk):
         part = cands.take(slice(c0, c0 + chunk))
-        tcp = grid.centers(part.cell)
         if bins is not None:
             found = check_normals_binned(
                 part,
                 orients.rotations,
-                tcp,
+                None,
                 ctx.gripper.cup_positions,
                 bins,
                 pts.normals,
                 rule,
                 bound,
+                (grid.origin, grid.voxel_size),
             )
         else:
             assert tree is not None
             rot = orients.rotations[part.orientation]
-            centers = cup_centers(rot, tcp, ctx.gripper.cup_positions)
+            centers = cup_centers(rot, grid.centers(part.cell), ctx.gripper.cup_positions)
             found = check_normals(
                 part,
                 centers,

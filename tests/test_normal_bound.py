@@ -131,6 +131,20 @@ def test_the_check_with_the_bound_answers_the_same_on_a_generated_bin() -> None:
         same_check(got, ref)
         assert ref.ruled_out == 0 and got.ruled_out > cands.count // 4
         assert np.array_equal(got.cup_failed, ref.cup_failed)
+        # The kernel making each TCP from its cell, as VoxelGrid.centers does: the same.
+        framed = check_normals_binned(
+            cands,
+            o.rotations,
+            None,
+            g.cup_positions,
+            bins,
+            a.points.normals,
+            rule,
+            bound,
+            (a.grid.origin, a.grid.voxel_size),
+        )
+        same_check(framed, got)
+        assert np.array_equal(framed.cup_failed, got.cup_failed)
 
 
 def test_points_spread_too_wide_or_a_small_memory_budget_go_without_the_bound() -> None:
