@@ -155,11 +155,28 @@ def _weighted_mean(w: np.ndarray, points: np.ndarray) -> np.ndarray:
 def _principal_axis(member: np.ndarray, points: np.ndarray) -> np.ndarray:
     """(C, 3) unit principal axis (sign arbitrary) of the member points of each candidate:
     (C, n) bool members (three or more each: two are handled in planner/compiled_scores.py),
-    (C, n, 3) points."""
-    w = member.astype(np.float64)
-    q = points - _weighted_mean(w, points)[:, None, :]
-    cov = np.matmul((q * w[:, :, None]).transpose(0, 2, 1), q)
-    return np.asarray(np.linalg.eigh(cov)[1][:, :, 2])
+    (C, n, 3) points.
+
+    In slices of candidates across threads (numpy's matmul and eigh release the GIL; each
+    candidate's axis is its own, so the slices give the same values): the 16-cup array's
+    eighs on `make run`'s bin took 53 ms in the calling thread."""
+
+    def vectors(a: int, b: int) -> np.ndarray:
+        w = member[a:b].astype(np.float64)
+        q = points[a:b] - _weighted_mean(w, points[a:b])[:, None, :]
+        cov = np.matmul((q * w[:, :, None]).transpose(0, 2, 1), q)
+        return np.asarray(np.linalg.eigh(cov)[1])
+
+    parts = map_slices(vectors, member.shape[0], PARALLEL_MIN_AXES)
+    stack = parts[0] if len(parts) == 1 else np.concatenate(parts)
+    # A view of the (C, 3, 3) stack, strided as eigh returns it: einsum sums a contiguous
+    # copy in another order, and 1-ulp changes tip ties in the ranking.
+    return stack[:, :, 2]
+
+
+PARALLEL_MIN_AXES = 1024
+"""Fewest candidates per slice of :func:`_principal_axis` (eigh takes about 1.4 us a 3x3
+matrix here; that bin asks for 16 batches of 0.5-6k, one per cup)."""
 
 
 def sort_order(

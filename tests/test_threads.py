@@ -140,3 +140,21 @@ def test_image_normals_and_direction_angles_in_threads_are_those_of_one(
     assert len(rows) > 1000 and np.any(out["1"][0] != 0)
     for a, b in zip(out["1"], out["3"], strict=True):
         assert np.array_equal(a, b)
+
+
+def test_principal_axes_in_slices_are_those_of_one_batch(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The ranking's eighs split across threads: the same values, strided as eigh returns
+    them (einsum sums a contiguous copy in another order)."""
+    import planner.ranking as ranking
+
+    rng = np.random.default_rng(5)
+    points = rng.normal(size=(500, 16, 3)) * 0.01 + 0.4
+    member = rng.random((500, 16)) < 0.6
+    member[:, :3] = True
+    monkeypatch.setenv(threads.THREADS_ENV, "1")
+    one = ranking._principal_axis(member, points)
+    monkeypatch.setenv(threads.THREADS_ENV, "3")
+    monkeypatch.setattr(ranking, "PARALLEL_MIN_AXES", 7)
+    several = ranking._principal_axis(member, points)
+    assert np.array_equal(one, several) and one.strides == several.strides
+    assert np.allclose(np.linalg.norm(several, axis=1), 1.0)
