@@ -20,6 +20,7 @@ import numpy as np
 from numba import njit
 
 from planner.compiled import _grow, radix_order
+from planner.threads import thread_count
 
 SCATTER_MIN_CUPS = 6
 """Fewest cups for which the sparse engine searches by scatter. Measured on the 16-cup
@@ -42,6 +43,16 @@ def scatter_table_bytes(n_cells: int, n_cups: int) -> int:
     and ``n_cups`` cups (one per thread that runs it)."""
     need = max(SLOTS_PER_INSERT * n_cells * n_cups, 16)
     return (1 << (need - 1).bit_length()) * SLOT_BYTES
+
+
+def scatter_bytes(n_occupied: int, n_cups: int, max_bytes: int) -> int:
+    """Bytes of the sparse engine's scatter hash tables (one per thread), or 0 when it looks
+    cups up instead: fewer than :data:`SCATTER_MIN_CUPS` cups, or tables that would take
+    over a quarter of ``max_bytes``."""
+    if n_cups < SCATTER_MIN_CUPS:
+        return 0
+    need = scatter_table_bytes(n_occupied, n_cups) * thread_count()
+    return need if need <= max_bytes // 4 else 0
 
 
 @njit(cache=True, nogil=True)

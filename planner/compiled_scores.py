@@ -38,7 +38,7 @@ def pixel_values(points: np.ndarray, img: np.ndarray, K: np.ndarray, fill: float
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def contact_normal_sums(contact: np.ndarray, active: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """(C, n) contact point of each cup, (C, n) active cups, (N, 3) normals -> (C, 3) sum over
     each candidate's cups of its active cups' contact normals, cup by cup from cup 0 as numpy

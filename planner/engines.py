@@ -22,7 +22,7 @@ import numpy as np
 from planner.errors import ResourceLimitError
 from planner.kernels import decimal_kernels
 from planner.short_axes import column_bounds, take_rows
-from planner.threads import map_slices, split, thread_count
+from planner.threads import map_slices, split
 from planner.voxel_grid import VoxelGrid
 
 DECIMAL_GROUP = 6
@@ -119,23 +119,13 @@ def estimate_sparse_bytes(
     what the work arrays take anyway (otherwise occupancy is looked up in the sorted keys)."""
     pairs = grid.n_occupied * min(n_orient, 4096)
     work = pairs * 8 * 6 + n_cups * n_cups * n_orient * 8
-    scatter = _scatter_bytes(grid.n_occupied, n_cups, max_bytes)
+    from planner.compiled_scatter import scatter_bytes
+
+    scatter = scatter_bytes(grid.n_occupied, n_cups, max_bytes)
     if scatter:  # the scatter search needs no occupancy table
         return work + scatter + grid.n_occupied * 16
     padded = _cells(grid.occupied_bounds()[1], 2 * h) if grid.n_occupied else 0
     return work + (padded if padded <= _table_limit(work, max_bytes) else grid.n_occupied * 16)
-
-
-def _scatter_bytes(n_occupied: int, n_cups: int, max_bytes: int) -> int:
-    """Bytes of the scatter search's hash tables (planner/compiled_scatter.py, one per
-    thread), or 0 when the engine looks cups up instead: fewer than ``SCATTER_MIN_CUPS``
-    cups, or tables that would take over a quarter of ``max_bytes``."""
-    from planner.compiled_scatter import SCATTER_MIN_CUPS, scatter_table_bytes
-
-    if n_cups < SCATTER_MIN_CUPS:
-        return 0
-    need = scatter_table_bytes(n_occupied, n_cups) * thread_count()
-    return need if need <= max_bytes // 4 else 0
 
 
 def _table_limit(work_bytes: int, max_bytes: int) -> int:
@@ -206,7 +196,9 @@ def sparse_candidates(
     strides = np.array([pshape[1] * pshape[2], pshape[2], 1], dtype=np.int64)
     lin_o = (rel + 2 * h) @ strides
     work = grid.n_occupied * min(n_orient, 4096) * 8 * 6
-    scatter = _scatter_bytes(grid.n_occupied, n_cups, max_bytes) > 0
+    from planner.compiled_scatter import scatter_bytes
+
+    scatter = scatter_bytes(grid.n_occupied, n_cups, max_bytes) > 0
     occ = _Occupancy(lin_o, n_cells, not scatter and n_cells <= _table_limit(work, max_bytes))
     max_out = max_bytes // CANDIDATE_BYTES
     table = occ.table if occ.table is not None else np.zeros(0, dtype=bool)

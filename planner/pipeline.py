@@ -33,7 +33,7 @@ from planner.normal_check import (
 from planner.orientations import Orientations, sample_orientations
 from planner.plan_inputs import check_types, checked_pose
 from planner.points import affordable_points
-from planner.ranking import evaluate_posed, sort_order, suppress
+from planner.ranking import contact_normal_sums, evaluate_posed, sort_order, suppress
 from planner.result import PlanResult, RankedCandidates, angle_between_deg
 from planner.run_context import Clock, PlanArtifacts, RunContext
 from planner.scene import Scene
@@ -324,13 +324,7 @@ def _rank_multi(
     # Without the (C, n, 3) cup centres of every row: only the ranked rows below get theirs.
     n_obj, scores = evaluate_posed(rot, pos, gripper.cup_positions, active, clusters, ctx.scene.K)
     # Mean contact normal over the active cups, for the tie-break "square to the surface".
-    from planner.compiled_scores import contact_normal_sums
-
-    total = contact_normal_sums(
-        np.ascontiguousarray(checked.contact, dtype=np.int64),
-        np.ascontiguousarray(active),
-        np.ascontiguousarray(pts.normals, dtype=np.float64),
-    )
+    total = contact_normal_sums(checked.contact, active, pts.normals)
     err = angle_between_deg(rot[:, :, 2], -total)
     # J = J_d + J_v + J_o term by term (planner/short_axes.py: numpy's sum over a 3-long axis
     # runs a few values at a time; the same additions, in the same order).

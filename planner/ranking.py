@@ -118,6 +118,21 @@ PARALLEL_MIN_ROWS = 8192
 """Fewest rows per thread of the compiled scores (0.05-0.15 us a row for 2-16 cups)."""
 
 
+def contact_normal_sums(contact: np.ndarray, active: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """:func:`planner.compiled_scores.contact_normal_sums` ((C, n) contacts and active cups,
+    (N, 3) normals -> (C, 3) sums) in slices of rows across threads, the same sums: 21 ms in
+    the calling thread for the 16-cup array's 370k survivors on `make run`'s bin."""
+    from planner.compiled_scores import contact_normal_sums as sums
+
+    contact = np.ascontiguousarray(contact, dtype=np.int64)
+    on = np.ascontiguousarray(active)
+    normals = np.ascontiguousarray(normals, dtype=np.float64)
+    parts = map_slices(
+        lambda a, b: sums(contact[a:b], on[a:b], normals), contact.shape[0], PARALLEL_MIN_ROWS
+    )
+    return parts[0] if len(parts) == 1 else np.concatenate(parts).reshape(-1, 3)
+
+
 def _finish_scores(
     found: tuple[np.ndarray, ...],
     rows_of: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],

@@ -158,3 +158,20 @@ def test_principal_axes_in_slices_are_those_of_one_batch(monkeypatch: pytest.Mon
     several = ranking._principal_axis(member, points)
     assert np.array_equal(one, several) and one.strides == several.strides
     assert np.allclose(np.linalg.norm(several, axis=1), 1.0)
+
+
+def test_contact_normal_sums_in_slices_are_those_of_one_run(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import planner.ranking as ranking
+    from planner.compiled_scores import contact_normal_sums
+
+    rng = np.random.default_rng(6)
+    normals = rng.normal(size=(300, 3))
+    contact = rng.integers(-1, 300, size=(1000, 16))
+    active = rng.random((1000, 16)) < 0.7
+    monkeypatch.setenv(threads.THREADS_ENV, "3")
+    monkeypatch.setattr(ranking, "PARALLEL_MIN_ROWS", 7)
+    several = ranking.contact_normal_sums(contact, active, normals)
+    assert np.array_equal(several, contact_normal_sums(contact, active, normals))
+    assert several.shape == (1000, 3) and np.abs(several).sum() > 0
