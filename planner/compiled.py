@@ -141,11 +141,26 @@ def anchored_hits(
             out_m[start:n] = out_m[order]
             out_i[start:n] = out_i[order]
             out_b[start:n] = out_b[order]
-    cell = np.empty((n, 3), np.int64)
+    return out_k[:n], hit_cells(cells_o, offsets, out_k, out_m, out_i, n), out_b[:n], over
+
+
+@njit(cache=True)
+def hit_cells(
+    cells_o: np.ndarray,
+    offsets: np.ndarray,
+    orientation: np.ndarray,
+    cell: np.ndarray,
+    cup: np.ndarray,
+    n: int,
+) -> np.ndarray:
+    """(n, 3) TCP cells of the first ``n`` hits, each found from occupied cell ``cell[r]``
+    (a row of the (M, 3) ``cells_o``) by cup ``cup[r]``: that cell less the cup's offset in
+    orientation ``orientation[r]`` of the (K, n_cups, 3) ``offsets``."""
+    out = np.empty((n, 3), np.int64)
     for r in range(n):
         for d in range(3):
-            cell[r, d] = cells_o[out_m[r], d] - offsets[out_k[r], out_i[r], d]
-    return out_k[:n], cell, out_b[:n], over
+            out[r, d] = cells_o[cell[r], d] - offsets[orientation[r], cup[r], d]
+    return out
 
 
 RADIX_BITS = 11

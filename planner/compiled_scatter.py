@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from planner.compiled import _grow, radix_order
+from planner.compiled import hit_cells, radix_order
 from planner.threads import thread_count
 
 SCATTER_MIN_CUPS = 6
@@ -81,11 +81,8 @@ def scatter_hits(
     # The owner column says whether a slot is this orientation's, so nothing is cleared.
     slot = np.zeros((size, 4), np.int64)
     hits = np.empty(m_cells * n_cups, np.int64)
-    cap = 1024
-    out_k = np.empty(cap, np.int64)
-    out_m = np.empty(cap, np.int64)
-    out_i = np.empty(cap, np.int64)
-    out_b = np.empty(cap, np.int64)
+    # Rows: each hit's orientation, occupied cell, cup (the lowest) and bits.
+    out = np.empty((4, 1024), np.int64)
     n = 0
     over = False
     for k in range(n_orient):
@@ -119,27 +116,24 @@ def scatter_hits(
         for j in range(n_hits):
             keys[j] = slot[hits[j], 0]
         order = radix_order(keys)
-        if n + n_hits > cap:
+        if n + n_hits > out.shape[1]:
+            cap = out.shape[1]
             while cap < n + n_hits:
                 cap *= 2
-            out_k = _grow(out_k, cap)
-            out_m = _grow(out_m, cap)
-            out_i = _grow(out_i, cap)
-            out_b = _grow(out_b, cap)
+            grown = np.empty((4, cap), np.int64)
+            grown[:, :n] = out[:, :n]
+            out = grown
         for j in range(n_hits):
             if n == max_out:
                 over = True
                 break
             h = hits[order[j]]
-            out_k[n] = k
-            out_m[n] = slot[h, 2] >> 6
-            out_i[n] = slot[h, 2] & 63
-            out_b[n] = slot[h, 1]
+            out[0, n] = k
+            out[1, n] = slot[h, 2] >> 6
+            out[2, n] = slot[h, 2] & 63
+            out[3, n] = slot[h, 1]
             n += 1
         if over:
             break
-    cell = np.empty((n, 3), np.int64)
-    for r in range(n):
-        for d in range(3):
-            cell[r, d] = cells_o[out_m[r], d] - offsets[out_k[r], out_i[r], d]
-    return out_k[:n], cell, out_b[:n], over
+    k_of, m_of, i_of, bits_of = out[0], out[1], out[2], out[3]
+    return k_of[:n], hit_cells(cells_o, offsets, k_of, m_of, i_of, n), bits_of[:n], over
