@@ -38,11 +38,22 @@ SLOT_BYTES = 32
 from, and the orientation that owns it with its count of cups."""
 
 
+@njit(cache=True)
+def table_slots(n_cells: int, n_cups: int) -> int:
+    """Slots of the hash table :func:`scatter_hits` allocates for ``n_cells`` occupied cells
+    and ``n_cups`` cups: :data:`SLOTS_PER_INSERT` per insertion, rounded up to a power of
+    two (at least 16)."""
+    need = max(SLOTS_PER_INSERT * n_cells * n_cups, 16)
+    size = 16
+    while size < need:
+        size *= 2
+    return size
+
+
 def scatter_table_bytes(n_cells: int, n_cups: int) -> int:
     """Bytes of the hash table :func:`scatter_hits` allocates for ``n_cells`` occupied cells
     and ``n_cups`` cups (one per thread that runs it)."""
-    need = max(SLOTS_PER_INSERT * n_cells * n_cups, 16)
-    return (1 << (need - 1).bit_length()) * SLOT_BYTES
+    return int(table_slots(n_cells, n_cups)) * SLOT_BYTES
 
 
 def scatter_bytes(n_occupied: int, n_cups: int, max_bytes: int) -> int:
@@ -72,10 +83,7 @@ def scatter_hits(
     whether more than ``max_out`` were found (then the output stops there)."""
     m_cells = lin_o.size
     n_orient, n_cups = off_lin.shape
-    need = max(SLOTS_PER_INSERT * m_cells * n_cups, 16)
-    size = 1
-    while size < need:
-        size *= 2
+    size = table_slots(m_cells, n_cups)
     wrap = size - 1
     # Columns: key, bits, 64 * cell + cup of the lowest cup so far, 256 * (k + 1) + count.
     # The owner column says whether a slot is this orientation's, so nothing is cleared.

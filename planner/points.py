@@ -10,7 +10,7 @@ from scipy import ndimage
 from planner.config import PlannerConfig
 from planner.scene import Scene
 from planner.short_axes import true_pixels
-from planner.threads import map_slices, run_all
+from planner.threads import map_concat, run_all
 
 
 def point_map(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -85,12 +85,11 @@ def normals_at(
     cols = np.asarray(cols, np.int64)
     K = np.asarray(K, np.float64)
     # Pixel by pixel: slices of them in threads give the same rows (planner/threads.py).
-    parts = map_slices(
+    return map_concat(
         lambda a, b: pixel_normals(crop, valid, rows[a:b], cols[a:b], r0, c0, K),
         rows.size,
         PARALLEL_MIN_PIXELS,
     )
-    return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
 PARALLEL_MIN_PIXELS = 16384

@@ -13,7 +13,7 @@ from planner.clustering import Clusters
 from planner.cube_grid import cube_grid
 from planner.points import project
 from planner.result import rotation_angle
-from planner.threads import map_slices
+from planner.threads import map_concat, map_slices
 
 
 def _lookup(img: np.ndarray, points: np.ndarray, K: np.ndarray, fill: float) -> np.ndarray:
@@ -127,10 +127,9 @@ def contact_normal_sums(contact: np.ndarray, active: np.ndarray, normals: np.nda
     contact = np.ascontiguousarray(contact, dtype=np.int64)
     on = np.ascontiguousarray(active)
     normals = np.ascontiguousarray(normals, dtype=np.float64)
-    parts = map_slices(
+    return map_concat(
         lambda a, b: sums(contact[a:b], on[a:b], normals), contact.shape[0], PARALLEL_MIN_ROWS
     )
-    return parts[0] if len(parts) == 1 else np.concatenate(parts).reshape(-1, 3)
 
 
 def _finish_scores(
@@ -182,8 +181,7 @@ def _principal_axis(member: np.ndarray, points: np.ndarray) -> np.ndarray:
         cov = np.matmul((q * w[:, :, None]).transpose(0, 2, 1), q)
         return np.asarray(np.linalg.eigh(cov)[1])
 
-    parts = map_slices(vectors, member.shape[0], PARALLEL_MIN_AXES)
-    stack = parts[0] if len(parts) == 1 else np.concatenate(parts)
+    stack = map_concat(vectors, member.shape[0], PARALLEL_MIN_AXES)
     # A view of the (C, 3, 3) stack, strided as eigh returns it: einsum sums a contiguous
     # copy in another order, and 1-ulp changes tip ties in the ranking.
     return stack[:, :, 2]

@@ -25,6 +25,8 @@ from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import TypeVar
 
+import numpy as np
+
 THREADS_ENV = "MULTICUP_THREADS"
 MAX_THREADS = 8
 
@@ -122,6 +124,13 @@ def map_slices(fn: Callable[[int, int], T], n: int, min_chunk: int) -> list[T]:
     for h in helpers:
         h.result()
     return results  # type: ignore[return-value]
+
+
+def map_concat(fn: Callable[[int, int], np.ndarray], n: int, min_chunk: int) -> np.ndarray:
+    """:func:`map_slices` of a ``fn`` that returns the rows of its slice, joined along the
+    first axis (one slice's array itself, uncopied)."""
+    parts = map_slices(fn, n, min_chunk)
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
 def run_all(*calls: Callable[[], T]) -> list[T]:
