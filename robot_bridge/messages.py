@@ -198,8 +198,8 @@ class Ack(Message):
     @classmethod
     def parse(cls, d: dict[str, Any]) -> Ack:
         w = "ack"
-        status = one_of(d, "status", ACK_STATUS, w)
         cid = optional_text(d, "id", w)
+        status = one_of(d, "status", ACK_STATUS, w)
         state = d.get("state", {})
         if not isinstance(state, dict):
             raise MessageError(f"{w}.state: found {show(state)}, expected an object")
