@@ -23,3 +23,38 @@ def bucket_order(keys: np.ndarray, n_buckets: int) -> tuple[np.ndarray, np.ndarr
         order[fill[keys[i]]] = i
         fill[keys[i]] += 1
     return order, starts
+
+
+@njit(cache=True)
+def bucket_counts(keys: np.ndarray, n_buckets: int) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) int64 keys in [0, n_buckets) -> the buckets they fill, ascending, and how many
+    keys each holds: ``np.unique(keys, return_counts=True)`` by counting. numpy's bincount
+    and flatnonzero over the buckets took 0.39 ms for the real scene's voxel grid (150k
+    cells, 1.6k occupied), this 0.14."""
+    per = np.zeros(n_buckets, np.int64)
+    for k in keys:
+        per[k] += 1
+    m = 0
+    for b in range(n_buckets):
+        if per[b]:
+            m += 1
+    buckets = np.empty(m, np.int64)
+    counts = np.empty(m, np.int64)
+    m = 0
+    for b in range(n_buckets):
+        if per[b]:
+            buckets[m] = b
+            counts[m] = per[b]
+            m += 1
+    return buckets, counts
+
+
+@njit(cache=True)
+def rows_in_order(rows: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """(N, d) float64 ``rows[order]`` for an (M,) int64 ``order``, as a fresh C-ordered array
+    (numpy's fancy indexing copies a tall array's few values a row at a time)."""
+    out = np.empty((order.size, rows.shape[1]))
+    for i in range(order.size):
+        for j in range(rows.shape[1]):
+            out[i, j] = rows[order[i], j]
+    return out

@@ -255,67 +255,6 @@ def observe_points(
     return out, lab
 
 
-@njit(cache=True, nogil=True)
-def pixel_normals(
-    crop: np.ndarray,
-    valid: np.ndarray,
-    rows: np.ndarray,
-    cols: np.ndarray,
-    r0: int,
-    c0: int,
-    K: np.ndarray,
-) -> np.ndarray:
-    """planner/points.py ``normals_at`` after its smoothing: (N,) pixels (full-image row, col)
-    of the (ch, cw) smoothed depth ``crop`` cut at (r0, c0) -> (N, 3) unit normals towards the
-    camera, zero where a pixel or one of its four neighbours has no reading; the same
-    arithmetic (central differences of back-projected neighbours, their cross product) per
-    pixel instead of thirty (N, 3) temporaries."""
-    n = rows.size
-    ch, cw = crop.shape
-    out = np.zeros((n, 3))
-    fx, fy, s, cx, cy = K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]
-    for k in range(n):
-        rr, cc = rows[k] - r0, cols[k] - c0
-        if not (0 < cc < cw - 1 and 0 < rr < ch - 1):
-            continue
-        if not (
-            valid[rr, cc]
-            and valid[rr, cc - 1]
-            and valid[rr, cc + 1]
-            and valid[rr - 1, cc]
-            and valid[rr + 1, cc]
-        ):
-            continue
-        r, c = float(rows[k]), float(cols[k])
-        zr, zl, zd, zu, z = (
-            crop[rr, cc + 1],
-            crop[rr, cc - 1],
-            crop[rr + 1, cc],
-            crop[rr - 1, cc],
-            crop[rr, cc],
-        )
-        # backproject(row, col, z): y = (row - cy) z / fy, x = (col - cx - s (row - cy) / fy) z / fx
-        ux = (c + 1 - cx - s * (r - cy) / fy) * zr / fx - (c - 1 - cx - s * (r - cy) / fy) * zl / fx
-        uy = (r - cy) * zr / fy - (r - cy) * zl / fy
-        uz = zr - zl
-        vx = (c - cx - s * (r + 1 - cy) / fy) * zd / fx - (c - cx - s * (r - 1 - cy) / fy) * zu / fx
-        vy = (r + 1 - cy) * zd / fy - (r - 1 - cy) * zu / fy
-        vz = zd - zu
-        n0 = uy * vz - uz * vy
-        n1 = uz * vx - ux * vz
-        n2 = ux * vy - uy * vx
-        norm = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-        if not norm > 0:
-            continue
-        n0, n1, n2 = n0 / norm, n1 / norm, n2 / norm
-        px = (c - cx - s * (r - cy) / fy) * z / fx
-        py = (r - cy) * z / fy
-        if n0 * px + n1 * py + n2 * z > 0:
-            n0, n1, n2 = -n0, -n1, -n2
-        out[k, 0], out[k, 1], out[k, 2] = n0, n1, n2
-    return out
-
-
 @njit(cache=True)
 def _root(parent: np.ndarray, i: int) -> int:
     while parent[i] != i:

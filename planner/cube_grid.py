@@ -4,6 +4,7 @@ suppression's neighbours): which cubes there are and which cube each point lies 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from planner.short_axes import column_bounds
 
@@ -27,11 +28,25 @@ def cube_grid(points: np.ndarray, cube: float) -> tuple[np.ndarray, np.ndarray] 
 
 
 def cube_keys(points: np.ndarray, lo: np.ndarray, dims: np.ndarray, cube: float) -> np.ndarray:
-    """(N,) int64 linear index of each point's cube (row-major over ``dims``). Column by
-    column: numpy broadcasts (N, 3) against (3,) a few values at a time (planner/short_axes.py),
-    and this took twice as long as a whole."""
-    g = [
-        np.minimum(np.floor((points[:, j] - lo[j]) / cube).astype(np.int64), dims[j] - 1)
-        for j in range(3)
-    ]
-    return (g[0] * dims[1] + g[1]) * dims[2] + g[2]
+    """(N,) int64 linear index of each point's cube (row-major over ``dims``): per axis the
+    floor of (p - lo) / cube, at most dims - 1. A compiled loop with numpy's operations in
+    numpy's order (the same keys): numpy took 0.17 ms for the real scene's 17k points,
+    column by column, and a broadcast of the whole took twice as long."""
+    return _keys(
+        np.ascontiguousarray(points, dtype=np.float64),
+        np.asarray(lo, dtype=np.float64),
+        np.asarray(dims, dtype=np.int64),
+        float(cube),
+    )
+
+
+@njit(cache=True)
+def _keys(points: np.ndarray, lo: np.ndarray, dims: np.ndarray, cube: float) -> np.ndarray:
+    n = points.shape[0]
+    out = np.empty(n, np.int64)
+    for i in range(n):
+        g0 = min(np.int64(np.floor((points[i, 0] - lo[0]) / cube)), dims[0] - 1)
+        g1 = min(np.int64(np.floor((points[i, 1] - lo[1]) / cube)), dims[1] - 1)
+        g2 = min(np.int64(np.floor((points[i, 2] - lo[2]) / cube)), dims[2] - 1)
+        out[i] = (g0 * dims[1] + g1) * dims[2] + g2
+    return out

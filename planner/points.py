@@ -68,25 +68,26 @@ def normals_at(
     c0, c1 = max(int(cols.min()) - margin, 0), min(int(cols.max()) + margin + 1, w)
     crop = depth[r0:r1, c0:c1].astype(np.float64)
     valid = crop > 0
+    den = np.zeros((0, 0))
     if sigma_px > 0:
         filled = np.where(valid, crop, 0.0)
         weight = valid.astype(np.float64)
         # scipy's filters release the GIL: the two run at once on two cores.
-        num, den = run_all(
+        crop, den = run_all(
             lambda: ndimage.gaussian_filter(filled, sigma_px, truncate=2.5),
             lambda: ndimage.gaussian_filter(weight, sigma_px, truncate=2.5),
         )
-        crop = np.where(valid, num / np.maximum(den, 1e-12), 0.0)
-    from planner.compiled_scores import pixel_normals
+    from planner.compiled_normals import pixel_normals
 
     crop = np.ascontiguousarray(crop)
+    den = np.ascontiguousarray(den)
     valid = np.ascontiguousarray(valid)
     rows = np.asarray(rows, np.int64)
     cols = np.asarray(cols, np.int64)
     K = np.asarray(K, np.float64)
     # Pixel by pixel: slices of them in threads give the same rows (planner/threads.py).
     return map_concat(
-        lambda a, b: pixel_normals(crop, valid, rows[a:b], cols[a:b], r0, c0, K),
+        lambda a, b: pixel_normals(crop, den, valid, rows[a:b], cols[a:b], r0, c0, K),
         rows.size,
         PARALLEL_MIN_PIXELS,
     )

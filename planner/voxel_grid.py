@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.bucket_order import bucket_counts
 from planner.cube_grid import cube_keys
 from planner.errors import ResourceLimitError
 from planner.short_axes import column_bounds
@@ -132,10 +133,8 @@ def voxelize(
     # which cube_keys clips.
     lin = cube_keys(points, lo, np.array(shape), voxel_size)
     if n_cells <= DENSE_COUNT_CELLS:
-        # The same sorted cells and counts as np.unique, by counting (a fifth of its time).
-        per_cell = np.bincount(lin, minlength=int(n_cells))
-        cells = np.flatnonzero(per_cell)
-        counts = per_cell[cells]
+        # The same sorted cells and counts as np.unique, by counting.
+        cells, counts = bucket_counts(lin, int(n_cells))
     else:
         cells, counts = np.unique(lin, return_counts=True)
     keep = counts > min_points

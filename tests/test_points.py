@@ -92,3 +92,29 @@ def test_normals_are_the_cross_product_of_central_differences() -> None:
         want /= np.linalg.norm(want)
         want *= -1.0 if want @ p(r, c) > 0 else 1.0
         np.testing.assert_allclose(n, want, atol=1e-12)
+
+
+def test_smoothed_normals_are_the_normals_of_the_smoothed_depth() -> None:
+    """With smoothing, each normal divides the smoothed depth by the smoothed weights only at
+    the pixels it reads: the same normals, bit for bit, as those of the whole smoothed image
+    (normalised convolution: Gaussian of the depth with holes as 0, over the Gaussian of the
+    reading mask)."""
+    from scipy import ndimage
+
+    from planner.points import normals_at
+
+    rng = np.random.default_rng(5)
+    depth = (0.6 + 0.03 * rng.random((48, 64))).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.15] = 0.0
+    depth[0, :] = depth[-1, :] = 0.7  # readings on every border: the crop is the whole image
+    depth[:, 0] = depth[:, -1] = 0.7
+    K = np.array([[580.0, 0.0, 32.0], [0.0, 585.0, 24.0], [0.0, 0.0, 1.0]])
+    rows, cols = np.nonzero(depth > 0)
+    d = depth.astype(np.float64)
+    valid = d > 0
+    num = ndimage.gaussian_filter(np.where(valid, d, 0.0), 1.5, truncate=2.5)
+    den = ndimage.gaussian_filter(valid.astype(np.float64), 1.5, truncate=2.5)
+    smoothed = np.where(valid, num / np.maximum(den, 1e-12), 0.0)
+    got = normals_at(depth, K, rows, cols, 1.5)
+    assert np.count_nonzero(np.abs(got).sum(axis=1)) > 0.4 * rows.size
+    assert np.array_equal(got, normals_at(smoothed, K, rows, cols, 0.0))

@@ -6,7 +6,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.bucket_order import bucket_order
+from planner.bucket_order import bucket_counts, bucket_order, rows_in_order
+from planner.cube_grid import cube_grid, cube_keys
 from planner.short_axes import column_bounds, lengths, take_rows, true_pixels
 from planner.voxel_grid import voxelize
 
@@ -36,6 +37,41 @@ def test_bucket_order_is_the_stable_argsort(n: int, buckets: int, seed: int) -> 
     assert np.array_equal(order, np.argsort(keys, kind="stable"))
     counts = np.bincount(keys, minlength=buckets)
     assert np.array_equal(starts, np.concatenate([[0], np.cumsum(counts)]))
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(0, 500), buckets=st.integers(1, 40), seed=st.integers(0, 2**31 - 1))
+def test_bucket_counts_are_numpys_unique_and_rows_in_order_its_gather(
+    n: int, buckets: int, seed: int
+) -> None:
+    rng = np.random.default_rng(seed)
+    keys = rng.integers(0, buckets, size=n).astype(np.int64)
+    got, counts = bucket_counts(keys, buckets)
+    want, want_counts = np.unique(keys, return_counts=True)
+    assert np.array_equal(got, want) and np.array_equal(counts, want_counts)
+    rows = rng.normal(size=(n, 3))
+    order = rng.permutation(n).astype(np.int64)
+    gathered = rows_in_order(rows, order)
+    assert gathered.flags.c_contiguous and np.array_equal(gathered, rows[order])
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(1, 400), seed=st.integers(0, 2**31 - 1), scale=st.sampled_from([1e-3, 1.0]))
+def test_cube_keys_are_the_numpy_formula(n: int, seed: int, scale: float) -> None:
+    """The compiled keys against numpy's floor, clip and row-major index, with points on the
+    far faces of the box (which rounding may push one cube past and the clip brings back)."""
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(-1, 1, size=(n, 3)) * scale
+    cube = float(rng.uniform(0.01, 0.3)) * scale
+    grid = cube_grid(pts, cube)
+    assert grid is not None
+    lo, dims = grid
+    g = [
+        np.minimum(np.floor((pts[:, j] - lo[j]) / cube).astype(np.int64), dims[j] - 1)
+        for j in range(3)
+    ]
+    want = (g[0] * dims[1] + g[1]) * dims[2] + g[2]
+    assert np.array_equal(cube_keys(pts, lo, dims, cube), want)
 
 
 def test_counted_and_sorted_voxel_grids_agree(monkeypatch) -> None:  # type: ignore[no-untyped-def]
