@@ -9,7 +9,6 @@ import numpy as np
 
 from planner.config import PlannerConfig
 from planner.points import AffordablePoints
-from planner.short_axes import column_bounds
 
 
 @dataclass(frozen=True)
@@ -38,16 +37,12 @@ class Clusters:
 
 def _image_components(pts: AffordablePoints, depth: np.ndarray, gap: float) -> np.ndarray:
     """Connected components of the affordable mask over 4-neighbours, cut at depth gaps."""
-    (r0, c0), (r1, c1) = column_bounds(pts.pixels)
-    r1, c1 = r1 + 1, c1 + 1
-    h, w = int(r1 - r0), int(c1 - c0)
-    depth = depth[r0:r1, c0:c1]
-    node = np.full((h, w), -1, dtype=np.int64)
-    node.ravel()[(pts.pixels[:, 0] - r0) * w + (pts.pixels[:, 1] - c0)] = np.arange(pts.count)
-    from planner.compiled_scores import pixel_components
+    from planner.compiled_clusters import pixel_components, pixel_nodes
 
+    node, r0, c0 = pixel_nodes(np.ascontiguousarray(pts.pixels, dtype=np.int64))
+    h, w = node.shape
     # The gap in the depth's own type, as numpy compares a float32 difference with it.
-    d = np.ascontiguousarray(depth)
+    d = np.ascontiguousarray(depth[r0 : r0 + h, c0 : c0 + w])
     return pixel_components(node, d, d.dtype.type(gap), pts.count)
 
 
@@ -61,11 +56,13 @@ def _dbscan(pts: AffordablePoints, eps: float, min_points: int) -> np.ndarray:
 def cluster_points(pts: AffordablePoints, depth: np.ndarray, config: PlannerConfig) -> Clusters:
     """Cluster the affordable points and build the L, D and O maps."""
     h, w = pts.mask.shape
-    labels_img = np.zeros((h, w), dtype=np.int32)
-    dist_img = np.ones((h, w), dtype=np.float32)
     if pts.count == 0:
         return Clusters(
-            labels_img, dist_img, np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1, np.int64)
+            np.zeros((h, w), dtype=np.int32),
+            np.ones((h, w), dtype=np.float32),
+            np.zeros((1, 3)),
+            np.zeros((1, 3)),
+            np.zeros(1, np.int64),
         )
     if config.clustering == "dbscan":
         comp = _dbscan(pts, config.dbscan_eps, config.dbscan_min_points)
@@ -80,17 +77,14 @@ def cluster_points(pts: AffordablePoints, depth: np.ndarray, config: PlannerConf
     remap[big] = np.arange(1, big.size + 1)
     lab = np.where(valid, remap[np.maximum(comp, 0)], 0)
     n_lab = big.size + 1
-    from planner.compiled_scores import cluster_moments
+    from planner.compiled_clusters import cluster_images, cluster_moments
 
     size, centroid, dn, cov = cluster_moments(
         lab, np.ascontiguousarray(pts.points, dtype=np.float64), n_lab
     )
     _, vecs = np.linalg.eigh(cov)
     axis = vecs[:, :, 2]
-    # Written through flat indices into the fresh (contiguous) images: a quarter of the time
-    # of indexing with two arrays.
-    on = lab > 0
-    flat = (pts.pixels[:, 0] * w + pts.pixels[:, 1])[on]
-    labels_img.ravel()[flat] = lab[on]
-    dist_img.ravel()[flat] = dn[on]
+    labels_img, dist_img = cluster_images(
+        np.ascontiguousarray(pts.pixels, dtype=np.int64), lab, dn, h, w
+    )
     return Clusters(labels_img, dist_img, axis, centroid, size)

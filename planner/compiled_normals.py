@@ -1,5 +1,5 @@
-"""Compiled loop (numba) of the image normals (planner/points.py ``normals_at``): each
-affordable pixel's normal from its four neighbours in the smoothed depth."""
+"""Compiled loops (numba) of the points stage (planner/points.py): the affordable pixels
+back-projected, and each one's normal from its four neighbours in the smoothed depth."""
 
 from __future__ import annotations
 
@@ -79,3 +79,27 @@ def pixel_normals(
             n0, n1, n2 = -n0, -n1, -n2
         out[k, 0], out[k, 1], out[k, 2] = n0, n1, n2
     return out
+
+
+@njit(cache=True)
+def pixel_points(
+    flat: np.ndarray, depth: np.ndarray, K: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The pixels at (N,) int64 flat indices of the (H, W) ``depth`` image back-projected:
+    (N, 3) float64 metres (``backproject``'s arithmetic in its order: the same points) and
+    their (N, 2) int64 rows and columns. numpy's temporaries, the stack and the casts took
+    0.5 ms of a bin's 47k pixels."""
+    w = depth.shape[1]
+    fx, fy, s, cx, cy = K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]
+    pts = np.empty((flat.size, 3))
+    pix = np.empty((flat.size, 2), np.int64)
+    d = depth.ravel()
+    for j in range(flat.size):
+        r, c = flat[j] // w, flat[j] % w
+        pix[j, 0], pix[j, 1] = r, c
+        z = np.float64(d[flat[j]])
+        rr, cc = np.float64(r), np.float64(c)
+        pts[j, 0] = (cc - cx - s * (rr - cy) / fy) * z / fx
+        pts[j, 1] = (rr - cy) * z / fy
+        pts[j, 2] = z
+    return pts, pix

@@ -4,8 +4,6 @@ same arithmetic as the numpy versions they replaced (see :mod:`planner.compiled`
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 from numba import njit
 
@@ -253,93 +251,3 @@ def observe_points(
         out[i, 0], out[i, 1], out[i, 2] = p0, p1, p2
         lab[i] = labels[row, col]
     return out, lab
-
-
-@njit(cache=True)
-def _root(parent: np.ndarray, i: int) -> int:
-    while parent[i] != i:
-        parent[i] = parent[parent[i]]  # path halving
-        i = parent[i]
-    return i
-
-
-@njit(cache=True)
-def pixel_components(node: np.ndarray, depth: np.ndarray, gap: Any, n: int) -> np.ndarray:
-    """Connected components of the ``n`` nodes of a (h, w) pixel grid (``node``: the node of
-    each pixel, -1 for none) over 4-neighbours whose depths differ by at most ``gap`` metres:
-    (n,) component ids numbered in the order of each component's lowest node, as scipy's
-    ``connected_components`` numbers them (union-find instead of a sparse graph)."""
-    h, w = node.shape
-    parent = np.arange(n)
-    for r in range(h):
-        for c in range(w):
-            a = node[r, c]
-            if a < 0:
-                continue
-            for dr, dc in ((0, 1), (1, 0)):
-                rr, cc = r + dr, c + dc
-                if rr >= h or cc >= w:
-                    continue
-                b = node[rr, cc]
-                if b < 0 or not abs(depth[r, c] - depth[rr, cc]) <= gap:
-                    continue
-                ra, rb = _root(parent, a), _root(parent, b)
-                if ra != rb:
-                    parent[max(ra, rb)] = min(ra, rb)
-    comp = np.empty(n, np.int64)
-    label = np.full(n, -1, np.int64)
-    nxt = 0
-    for i in range(n):
-        root = _root(parent, i)
-        if label[root] < 0:
-            label[root] = nxt
-            nxt += 1
-        comp[i] = label[root]
-    return comp
-
-
-@njit(cache=True)
-def cluster_moments(
-    lab: np.ndarray, points: np.ndarray, n_lab: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Per-label statistics of (N, 3) points with (N,) labels in [0, n_lab): (L,) sizes,
-    (L, 3) centroids, (N,) each point's distance to its centroid divided by its label's
-    largest (0 where that is 0) and (L, 3, 3) covariances (divided by the size). The sums run
-    in point order as ``np.bincount`` runs them, so the figures are the numpy version's
-    (planner/clustering.py), in two passes instead of twenty array temporaries."""
-    n = lab.size
-    size = np.zeros(n_lab, np.int64)
-    sums = np.zeros((n_lab, 3))
-    for j in range(n):
-        size[lab[j]] += 1
-        for d in range(3):
-            sums[lab[j], d] += points[j, d]
-    centroid = np.empty((n_lab, 3))
-    for k in range(n_lab):
-        for d in range(3):
-            centroid[k, d] = sums[k, d] / max(size[k], 1)
-    dist = np.empty(n)
-    dmax = np.zeros(n_lab)
-    cov = np.zeros((n_lab, 3, 3))
-    for j in range(n):
-        k = lab[j]
-        q0 = points[j, 0] - centroid[k, 0]
-        q1 = points[j, 1] - centroid[k, 1]
-        q2 = points[j, 2] - centroid[k, 2]
-        dist[j] = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
-        dmax[k] = max(dmax[k], dist[j])
-        cov[k, 0, 0] += q0 * q0
-        cov[k, 0, 1] += q0 * q1
-        cov[k, 0, 2] += q0 * q2
-        cov[k, 1, 1] += q1 * q1
-        cov[k, 1, 2] += q1 * q2
-        cov[k, 2, 2] += q2 * q2
-    for k in range(n_lab):
-        c = max(size[k], 1)
-        for a in range(3):
-            for b in range(a, 3):
-                cov[k, a, b] /= c
-                cov[k, b, a] = cov[k, a, b]
-    for j in range(n):
-        dist[j] = dist[j] / dmax[lab[j]] if dmax[lab[j]] > 0 else 0.0
-    return size, centroid, dist, cov

@@ -13,6 +13,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from planner.bucket_order import bucket_counts
 from planner.config import PlannerConfig
 from planner.short_axes import lengths
 from planner.threads import run_all
@@ -213,7 +214,8 @@ def sample_orientations(
             period,
             n_out,
         )
-    uniq, counts = np.unique(keys, return_counts=True)
+    # np.unique's sorted keys and counts, by counting over the lattice's directions.
+    uniq, counts = bucket_counts(keys, lat.vectors.shape[0])
     threshold = np.percentile(counts, config.key_percentile)
     kept = uniq[counts >= threshold]
     m = offline_map(config.angle_step_deg, config.normal_tol_deg, config.theta_max_deg)

@@ -136,9 +136,13 @@ def affordable_points(scene: Scene, config: PlannerConfig) -> AffordablePoints:
     mask = valid & (scene.affordance > config.affordance_threshold)
     # The depth and affordance at the pixels by their flat indices (0.18 against 0.75 ms
     # for 100k pixels by rows and columns).
-    flat, rows, cols = true_pixels(mask)
-    z = np.take(scene.depth, flat).astype(np.float64)
-    pts = backproject(rows.astype(np.float64), cols.astype(np.float64), z, scene.K)
+    flat = np.flatnonzero(mask)
+    from planner.compiled_normals import pixel_points
+
+    pts, pixels = pixel_points(
+        flat, np.ascontiguousarray(scene.depth), np.asarray(scene.K, dtype=np.float64)
+    )
+    rows, cols = np.ascontiguousarray(pixels[:, 0]), np.ascontiguousarray(pixels[:, 1])
     if config.normals == "open3d":
         normals = open3d_normals(pts, config.open3d_knn) if len(pts) >= 3 else np.zeros_like(pts)
     else:
@@ -146,7 +150,7 @@ def affordable_points(scene: Scene, config: PlannerConfig) -> AffordablePoints:
     return AffordablePoints(
         points=pts,
         normals=normals,
-        pixels=np.stack([rows, cols], axis=1).astype(np.int64),
+        pixels=pixels,
         affordance=np.take(scene.affordance, flat),
         mask=mask,
     )

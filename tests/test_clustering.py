@@ -63,7 +63,7 @@ def test_pixel_components_number_components_as_scipy_does() -> None:
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    from planner.compiled_scores import pixel_components
+    from planner.compiled_clusters import pixel_components
 
     for seed in range(5):
         rng = np.random.default_rng(seed)
@@ -84,3 +84,30 @@ def test_pixel_components_number_components_as_scipy_does() -> None:
         graph = coo_matrix((np.ones(r.size, np.int8), (r, c)), shape=(n, n))
         _, want = connected_components(graph, directed=False)
         assert got.max() > 5 and np.array_equal(got, want)
+
+
+def test_node_and_cluster_images_are_the_numpy_scatters() -> None:
+    """The compiled node image and label/distance images against numpy's fill and scatter:
+    random pixels in row-major order (as the points stage lists them), noise labels left out."""
+    from planner.compiled_clusters import cluster_images, pixel_nodes
+
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        mask = np.zeros((30, 40), bool)
+        mask[5:25, 3:37] = rng.random((20, 34)) < 0.5
+        rows, cols = np.nonzero(mask)
+        pixels = np.stack([rows, cols], axis=1).astype(np.int64)
+        node, r0, c0 = pixel_nodes(pixels)
+        (lo_r, lo_c), hi = pixels.min(axis=0), pixels.max(axis=0)
+        want = np.full((hi[0] - lo_r + 1, hi[1] - lo_c + 1), -1, np.int64)
+        want[rows - lo_r, cols - lo_c] = np.arange(rows.size)
+        assert (r0, c0) == (lo_r, lo_c) and np.array_equal(node, want)
+        lab = rng.integers(0, 4, rows.size).astype(np.int64)
+        dist = rng.random(rows.size)
+        labels, distance = cluster_images(pixels, lab, dist, 30, 40)
+        want_l, want_d = np.zeros((30, 40), np.int32), np.ones((30, 40), np.float32)
+        on = lab > 0
+        want_l[rows[on], cols[on]] = lab[on]
+        want_d[rows[on], cols[on]] = dist[on]
+        assert labels.dtype == np.int32 and distance.dtype == np.float32
+        assert np.array_equal(labels, want_l) and np.array_equal(distance, want_d)

@@ -118,3 +118,22 @@ def test_smoothed_normals_are_the_normals_of_the_smoothed_depth() -> None:
     got = normals_at(depth, K, rows, cols, 1.5)
     assert np.count_nonzero(np.abs(got).sum(axis=1)) > 0.4 * rows.size
     assert np.array_equal(got, normals_at(smoothed, K, rows, cols, 0.0))
+
+
+def test_affordable_points_are_the_back_projected_pixels() -> None:
+    """The compiled back-projection against :func:`backproject` of numpy's pixel lists, on an
+    image with holes, a skewed camera and a float32 depth: the same points, rows and columns."""
+    from planner.points import backproject
+
+    rng = np.random.default_rng(6)
+    depth = (0.5 + 0.3 * rng.random((36, 52))).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.2] = 0.0
+    aff = rng.random(depth.shape)
+    K = np.array([[590.0, 1.5, 25.3], [0.0, 587.0, 17.9], [0.0, 0.0, 1.0]])
+    pts = affordable_points(Scene.from_arrays(depth, K, aff), PlannerConfig())
+    rows, cols = np.nonzero((depth > 0) & (aff > PlannerConfig().affordance_threshold))
+    want = backproject(
+        rows.astype(np.float64), cols.astype(np.float64), depth[rows, cols].astype(np.float64), K
+    )
+    assert np.array_equal(pts.pixels, np.stack([rows, cols], axis=1))
+    assert np.array_equal(pts.points, want)
