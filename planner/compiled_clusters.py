@@ -11,7 +11,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def pixel_nodes(pixels: np.ndarray) -> tuple[np.ndarray, int, int]:
     """The node image of N >= 1 pixels ((N, 2) int64 rows and columns): over their bounding
     box, (h, w) int64 holding each pixel's index and -1 elsewhere, and the box's first row and
@@ -29,7 +29,7 @@ def pixel_nodes(pixels: np.ndarray) -> tuple[np.ndarray, int, int]:
     return node, r0, c0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def cluster_images(
     pixels: np.ndarray, lab: np.ndarray, dist: np.ndarray, h: int, w: int
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -45,7 +45,7 @@ def cluster_images(
     return labels, distance
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _root(parent: np.ndarray, i: int) -> int:
     while parent[i] != i:
         parent[i] = parent[parent[i]]  # path halving
@@ -53,7 +53,7 @@ def _root(parent: np.ndarray, i: int) -> int:
     return i
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def pixel_components(node: np.ndarray, depth: np.ndarray, gap: Any, n: int) -> np.ndarray:
     """Connected components of the ``n`` nodes of a (h, w) pixel grid (``node``: the node of
     each pixel, -1 for none) over 4-neighbours whose depths differ by at most ``gap`` metres:
@@ -88,7 +88,7 @@ def pixel_components(node: np.ndarray, depth: np.ndarray, gap: Any, n: int) -> n
     return comp
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def cluster_moments(
     lab: np.ndarray, points: np.ndarray, n_lab: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

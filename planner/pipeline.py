@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from concurrent.futures import Future
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -20,6 +22,7 @@ from planner.errors import (
 from planner.fallback import TrajectoryCost
 from planner.gripper import Gripper
 from planner.kernels import check_encodable, half_size, kernel_offsets
+from planner.no_multi_reason import why_no_multi
 from planner.normal_bound import BOUND_MIN_CANDIDATES_PER_POINT, normal_bound
 from planner.normal_check import (
     CheckedCandidates,
@@ -39,6 +42,7 @@ from planner.run_context import Clock, PlanArtifacts, RunContext
 from planner.scene import Scene
 from planner.short_axes import take_rows
 from planner.single_stage import finish_single
+from planner.threads import in_background
 from planner.voxel_grid import VoxelGrid, voxelize
 
 
@@ -94,12 +98,15 @@ def plan(
         clusters = _cluster_stage(ctx)
         return finish_single(ctx, clusters, tcp_pose, trajectory_cost, SINGLE_MODE_REASON)
 
+    # The clusters need only the points: the pool's thread makes them while this one runs
+    # the stages up to the ranking (their loops release the GIL).
+    clustering = in_background(lambda: cluster_points(pts, scene.depth, cfg))
     grid, largest = _voxel_stage(ctx)
     orients = _orientation_stage(ctx)
     offsets, h = _kernel_stage(ctx, orients)
     cands = _convolution_stage(ctx, grid, orients, offsets, h)
     checked = _normal_stage(ctx, grid, orients, cands)
-    clusters = _cluster_stage(ctx)
+    clusters = _cluster_stage(ctx, clustering)
     if checked is not None and checked.candidates.count:
         ranked, total = _rank_multi(ctx, checked, orients, grid, clusters)
         if not cfg.contact:
@@ -112,7 +119,7 @@ def plan(
             return ctx.finish(found.ranked, "")
         reason = found.reason
     else:
-        reason = _why_no_multi(grid, orients, cands, checked, cfg, largest)
+        reason = why_no_multi(grid, orients, cands, checked, cfg, largest)
     return finish_single(ctx, clusters, tcp_pose, trajectory_cost, reason)
 
 
@@ -289,18 +296,22 @@ def _normal_stage(
     return checked
 
 
-def _cluster_stage(ctx: RunContext) -> Clusters:
-    """Stage 8a, traced: the object clusters the ranking (or the fallback's scores) needs."""
+def _cluster_stage(
+    ctx: RunContext, background: Future[tuple[Clusters, float]] | None = None
+) -> Clusters:
+    """Stage 8a, traced: the object clusters the ranking (or the fallback's scores) needs,
+    made here or collected from ``background`` (started by :func:`plan`). Then the stage's
+    time is the wait for them, and ``background_ms`` in the detail their making's."""
     pts = ctx.artifacts.points
-    clusters = cluster_points(pts, ctx.scene.depth, ctx.cfg)
+    detail: dict[str, Any] = {"method": ctx.cfg.clustering}
+    if background is None:
+        clusters = cluster_points(pts, ctx.scene.depth, ctx.cfg)
+    else:
+        clusters, ms = background.result()
+        detail["background_ms"] = round(ms, 3)
+    detail["noise_points"] = int(clusters.size[0])
     ctx.artifacts = replace(ctx.artifacts, clusters=clusters)
-    ctx.record(
-        "clustering",
-        pts.count,
-        clusters.count,
-        "points -> clusters",
-        {"method": ctx.cfg.clustering, "noise_points": int(clusters.size[0])},
-    )
+    ctx.record("clustering", pts.count, clusters.count, "points -> clusters", detail)
     return clusters
 
 
@@ -370,39 +381,6 @@ def _rank_multi(
         },
     )
     return ranked, n_ranked
-
-
-def _why_no_multi(
-    grid: VoxelGrid,
-    orients: Orientations,
-    cands: Candidates,
-    checked: CheckedCandidates | None,
-    cfg: PlannerConfig,
-    largest: int,
-) -> str:
-    if grid.n_occupied == 0:
-        return (
-            f"no voxel cell holds more than {cfg.min_points_per_voxel} affordable points "
-            f"(the fullest holds {largest}); lower min_points_per_voxel or raise voxel_size"
-        )
-    if orients.count == 0:
-        return (
-            f"no affordable point has a normal within theta_max = {cfg.theta_max_deg:g} deg "
-            f"of the camera axis ({orients.n_points_out_of_range} points are steeper)"
-        )
-    if cands.count == 0:
-        return (
-            f"no gripper pose puts {cfg.min_cups} or more cups on occupied cells: the "
-            f"{grid.n_occupied} occupied cells do not span the cup spacing at any of the "
-            f"{orients.count} orientations"
-        )
-    assert checked is not None
-    return (
-        f"all {cands.count} kernel hits failed the normal check: "
-        f"{checked.dropped_no_contact} had a cup with no affordable point within "
-        f"{cfg.contact_tolerance * 1000:.1f} mm, {checked.dropped_normal} a cup whose normal "
-        f"is more than {cfg.normal_tol_deg:g} deg off the approach"
-    )
 
 
 __all__ = ["Clock", "PlanArtifacts", "RunContext", "plan"]

@@ -6,7 +6,8 @@ pixels is cut in contiguous slices, each thread takes the next slice when it is 
 slices' outputs are joined in order, so the answers are the same element for element as one
 run over all (the tests compare them). With two cores the normal check of the `make run` bin
 took 56 ms in one thread and 30 ms in two. :func:`run_all` runs a few whole calls at once
-(scipy's filters and numpy's ufuncs release the GIL too).
+(scipy's filters and numpy's ufuncs release the GIL too), and :func:`in_background` one call
+while the calling thread goes on (the plan's clustering, from the points stage to the ranking).
 
 Why threads and not numba's ``parallel=True``: of its threading layers, TBB from pip does not
 load on this machine, OpenMP is not fork-safe (the benchmarks and the planner service fork),
@@ -21,6 +22,7 @@ from __future__ import annotations
 import itertools
 import os
 import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import TypeVar
@@ -143,3 +145,18 @@ def run_all(*calls: Callable[[], T]) -> list[T]:
     futures: list[Future[T]] = [pool.submit(c) for c in calls[1:]]
     first = calls[0]()
     return [first] + [f.result() for f in futures]
+
+
+def in_background(call: Callable[[], T]) -> Future[tuple[T, float]] | None:
+    """``call`` started in the pool: its future gives its value and the milliseconds it
+    took, for the calling thread to collect when it needs them. None with one thread set (the
+    caller then makes the call itself, when it needs it)."""
+    if thread_count() == 1:
+        return None
+
+    def timed() -> tuple[T, float]:
+        t = time.perf_counter()
+        out = call()
+        return out, (time.perf_counter() - t) * 1000.0
+
+    return _executor(thread_count() - 1).submit(timed)

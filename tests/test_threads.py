@@ -120,6 +120,14 @@ def test_whole_plans_are_the_same_in_one_thread_and_in_two(
         assert one.to_dict()["grasps"] == two.to_dict()["grasps"]
         assert [s.count_out for s in one.trace] == [s.count_out for s in two.trace]
         assert one.stage("normal check").detail == two.stage("normal check").detail
+        # Two threads make the clusters in the background: the same clusters, their time in
+        # the detail (the stage's own time is the wait for them).
+        c1, c2 = one.artifacts.clusters, two.artifacts.clusters
+        assert c1 is not None and c2 is not None
+        assert np.array_equal(c1.labels, c2.labels) and np.array_equal(c1.distance, c2.distance)
+        assert np.array_equal(c1.axis, c2.axis) and np.array_equal(c1.size, c2.size)
+        assert "background_ms" not in one.stage("clustering").detail
+        assert two.stage("clustering").detail["background_ms"] > 0
 
 
 def test_image_normals_and_direction_angles_in_threads_are_those_of_one(
