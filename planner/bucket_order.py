@@ -33,6 +33,9 @@ def bucket_counts(keys: np.ndarray, n_buckets: int) -> tuple[np.ndarray, np.ndar
     cells, 1.6k occupied), this 0.14."""
     per = np.zeros(n_buckets, np.int64)
     for k in keys:
+        if not 0 <= k < n_buckets:
+            # A compiled loop does not check its indices: a key outside would write elsewhere.
+            raise ValueError("bucket_counts: a key outside [0, n_buckets)")
         per[k] += 1
     m = 0
     for b in range(n_buckets):

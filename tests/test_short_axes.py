@@ -49,6 +49,8 @@ def test_bucket_counts_are_numpys_unique_and_rows_in_order_its_gather(
     got, counts = bucket_counts(keys, buckets)
     want, want_counts = np.unique(keys, return_counts=True)
     assert np.array_equal(got, want) and np.array_equal(counts, want_counts)
+    with pytest.raises(ValueError, match="outside"):
+        bucket_counts(np.array([0, buckets], np.int64), buckets)
     rows = rng.normal(size=(n, 3))
     order = rng.permutation(n).astype(np.int64)
     gathered = rows_in_order(rows, order)
