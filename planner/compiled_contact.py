@@ -340,3 +340,38 @@ def cylinder_counts(
             if samples[s, 2] > floor[d] and q2 > dd + hidden_margin:
                 hidden[d] += 1
     return inside, hidden
+
+
+@njit(cache=True)
+def set_turns(labels: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The turns of planner/contact_order.py ``interleaved_order`` for H rows of (H, n) int64
+    cluster labels and (H, n) bool active cups: the (H,) rows by turn (each set's best, then
+    each one's second, ...; ties in row order), each row's set and its rank in its set, all
+    int64. A row's set is the OR of one bit per active cup's label (mod 63), numbered as
+    ``np.unique`` numbers the ORs. numpy's unique, stable argsort and lexsort took 0.38 ms
+    for four cups' 2.6k rows and 1.8 ms for the 16-cup array's 8k."""
+    h, n = labels.shape
+    key = np.zeros(h, np.int64)
+    for i in range(h):
+        k = np.int64(0)
+        for j in range(n):
+            if active[i, j]:
+                k |= np.int64(1) << np.int64(labels[i, j] % 63)
+        key[i] = k
+    group = np.searchsorted(np.unique(key), key).astype(np.int64)
+    seen = np.zeros(h, np.int64)
+    within = np.empty(h, np.int64)
+    for i in range(h):
+        within[i] = seen[group[i]]
+        seen[group[i]] += 1
+    # Rows by rank in their set, ties in row order: a counting sort (ranks are below h).
+    start = np.zeros(h + 1, np.int64)
+    for i in range(h):
+        start[within[i] + 1] += 1
+    for t in range(h):
+        start[t + 1] += start[t]
+    head = np.empty(h, np.int64)
+    for i in range(h):
+        head[start[within[i]]] = i
+        start[within[i]] += 1
+    return head, group, within

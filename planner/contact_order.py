@@ -48,17 +48,13 @@ def interleaved_order(
     if h == 0:
         rank = np.arange(horizon, dtype=np.int64)
         return rank, np.full(horizon, -1, np.int64), rank
+    from planner.compiled_contact import set_turns
+
     # One bit per label (mod 63: a collision only merges two sets' turns).
-    bits = np.where(active, np.left_shift(1, np.mod(labels, 63)), 0).astype(np.int64)
-    key = np.bitwise_or.reduce(bits, axis=1)
-    _, group = np.unique(key, return_inverse=True)
-    group = group.reshape(-1)
-    order = np.argsort(group, kind="stable")
-    start = np.r_[0, np.flatnonzero(np.diff(group[order])) + 1]
-    within = np.empty(h, np.int64)
-    within[order] = np.arange(h) - np.repeat(start, np.diff(np.r_[start, h]))
-    head = np.lexsort((np.arange(h), within)).astype(np.int64)
-    sets = np.concatenate([group.astype(np.int64), np.full(horizon - h, -1, np.int64)])
+    head, group, within = set_turns(
+        np.ascontiguousarray(labels, dtype=np.int64), np.ascontiguousarray(active, dtype=bool)
+    )
+    sets = np.concatenate([group, np.full(horizon - h, -1, np.int64)])
     rest = np.arange(h, horizon, dtype=np.int64)
     return np.concatenate([head, rest]), sets, np.concatenate([within, rest])
 
