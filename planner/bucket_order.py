@@ -50,14 +50,3 @@ def bucket_counts(keys: np.ndarray, n_buckets: int) -> tuple[np.ndarray, np.ndar
             counts[m] = per[b]
             m += 1
     return buckets, counts
-
-
-@njit(cache=True)
-def rows_in_order(rows: np.ndarray, order: np.ndarray) -> np.ndarray:
-    """(N, d) float64 ``rows[order]`` for an (M,) int64 ``order``, as a fresh C-ordered array
-    (numpy's fancy indexing copies a tall array's few values a row at a time)."""
-    out = np.empty((order.size, rows.shape[1]))
-    for i in range(order.size):
-        for j in range(rows.shape[1]):
-            out[i, j] = rows[order[i], j]
-    return out

@@ -21,6 +21,7 @@ import math
 import numpy as np
 from numba import njit
 
+from planner.bucket_order import bucket_order
 from planner.compiled_scores import look_up
 
 
@@ -364,14 +365,6 @@ def set_turns(labels: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.nd
     for i in range(h):
         within[i] = seen[group[i]]
         seen[group[i]] += 1
-    # Rows by rank in their set, ties in row order: a counting sort (ranks are below h).
-    start = np.zeros(h + 1, np.int64)
-    for i in range(h):
-        start[within[i] + 1] += 1
-    for t in range(h):
-        start[t + 1] += start[t]
-    head = np.empty(h, np.int64)
-    for i in range(h):
-        head[start[within[i]]] = i
-        start[within[i]] += 1
+    # Rows by rank in their set, ties in row order: the stable counting sort (ranks < h).
+    head = bucket_order(within, h)[0]
     return head, group, within

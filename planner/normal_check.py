@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from planner.bucket_order import bucket_order, rows_in_order
+from planner.bucket_order import bucket_order
 from planner.cube_grid import cube_grid, cube_keys
 from planner.engines import Candidates, active_cups
 from planner.normal_bound import NO_BOUND, NormalBound
@@ -242,7 +242,7 @@ def _bin(points: np.ndarray, cell: float) -> PointBins | None:
     lo, dims = grid
     key = cube_keys(points, lo, dims, cell)
     order, starts = bucket_order(key, int(np.prod(dims)))
-    rows = rows_in_order(np.ascontiguousarray(points, dtype=np.float64), order)
+    rows = take_rows(np.ascontiguousarray(points, dtype=np.float64), order)
     return PointBins(rows, order, starts, lo, dims, cell)
 
 

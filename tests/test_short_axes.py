@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.bucket_order import bucket_counts, bucket_order, rows_in_order
+from planner.bucket_order import bucket_counts, bucket_order
 from planner.cube_grid import cube_grid, cube_keys
 from planner.short_axes import column_bounds, lengths, take_rows, true_pixels
 from planner.voxel_grid import voxelize
@@ -41,9 +41,7 @@ def test_bucket_order_is_the_stable_argsort(n: int, buckets: int, seed: int) -> 
 
 @settings(max_examples=40, deadline=None)
 @given(n=st.integers(0, 500), buckets=st.integers(1, 40), seed=st.integers(0, 2**31 - 1))
-def test_bucket_counts_are_numpys_unique_and_rows_in_order_its_gather(
-    n: int, buckets: int, seed: int
-) -> None:
+def test_bucket_counts_are_numpys_unique(n: int, buckets: int, seed: int) -> None:
     rng = np.random.default_rng(seed)
     keys = rng.integers(0, buckets, size=n).astype(np.int64)
     got, counts = bucket_counts(keys, buckets)
@@ -51,10 +49,6 @@ def test_bucket_counts_are_numpys_unique_and_rows_in_order_its_gather(
     assert np.array_equal(got, want) and np.array_equal(counts, want_counts)
     with pytest.raises(ValueError, match="outside"):
         bucket_counts(np.array([0, buckets], np.int64), buckets)
-    rows = rng.normal(size=(n, 3))
-    order = rng.permutation(n).astype(np.int64)
-    gathered = rows_in_order(rows, order)
-    assert gathered.flags.c_contiguous and np.array_equal(gathered, rows[order])
 
 
 @settings(max_examples=40, deadline=None)
