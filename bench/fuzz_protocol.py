@@ -58,6 +58,8 @@ class Tally:
     """What happened to the messages sent (see the module docstring)."""
 
     sent: int = 0
+    by_kind: Counter[str] = field(default_factory=Counter)
+    """Messages sent, per kind of hostility."""
     answered: int = 0
     unanswered: int = 0
     """No reply, an error reply, an undecodable reply, or more than one."""
@@ -67,7 +69,6 @@ class Tally:
     """Executions of a command id beyond its first (replays included)."""
     unmarked_replays: int = 0
     """Replays answered without ``duplicate`` true."""
-    by_kind: Counter[str] = field(default_factory=Counter)
     examples: list[str] = field(default_factory=list)
 
     def problem(self, what: str, payload: Payload) -> None:

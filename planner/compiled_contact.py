@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 from numba import njit
 
 from planner.bucket_order import bucket_order
@@ -120,16 +121,16 @@ def _majority(lab: np.ndarray, on: np.ndarray) -> int:
 
 @njit(cache=True)
 def _lip(
-    x: np.ndarray,
-    y: np.ndarray,
-    z: np.ndarray,
-    on: np.ndarray,
+    xyz: np.ndarray,
+    on: npt.NDArray[np.bool_],
     rim_basis: np.ndarray,
     min_inliers: int,
 ) -> tuple[float, float, float]:
-    """planner/contact_surface.py ``_lip_deformation`` for one disc (x, y in cup radii);
+    """planner/contact_surface.py ``_lip_deformation`` for one disc. ``xyz``: rows 0-2 the
+    cup-frame x, y (cup radii) and z (metres) of its (S,) samples, of which ``on`` are fitted;
     ``rim_basis``: (A, 6) the quadratic's terms (0, cos, sin, cos^2, cos sin, sin^2) at the
     rim angles, computed once instead of per disc."""
+    x, y, z = xyz[0], xyz[1], xyz[2]
     aug = np.zeros((6, 12))  # [B^T B | I], reduced to [I | (B^T B)^-1]
     bt_b = aug[:, :6]
     bt_z = np.zeros(6)
@@ -298,7 +299,7 @@ def disc_fits(
             for s in range(n_s):
                 x[s] /= r
                 y[s] /= r
-            real[2, d], real[3, d], real[4, d] = _lip(x, y, z, use, rim_basis, min_inliers)
+            real[2, d], real[3, d], real[4, d] = _lip(xyz, use, rim_basis, min_inliers)
     return vec, real, count
 
 

@@ -5,6 +5,7 @@ same arithmetic as the numpy versions they replaced (see :mod:`planner.compiled`
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 from numba import njit
 
 from planner.compiled import cup_coordinate
@@ -56,8 +57,8 @@ def contact_normal_sums(contact: np.ndarray, active: np.ndarray, normals: np.nda
 @njit(cache=True)
 def object_scores(
     centers: np.ndarray,
-    lab: np.ndarray,
-    labels: np.ndarray,
+    lab: npt.NDArray[np.int64],
+    labels: npt.NDArray[np.int32],
     distance: np.ndarray,
     axis: np.ndarray,
     K: np.ndarray,

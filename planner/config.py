@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Annotated, Any, Literal, NamedTuple, get_args, get_type_hints
 
 from planner.errors import ConfigError, as_finite_float
 from planner.tomlio import read_toml
@@ -27,42 +28,22 @@ _CHOICES: dict[str, tuple[str, ...]] = {
 }
 
 
-_RANGES: dict[str, tuple[float, float, bool]] = {
-    # name: (low, high, low end excluded)
-    "voxel_size": (1e-4, 1.0, False),
-    # The offline direction map is a (D, D) matrix, D ~ 32400 / step^2 at theta_max 90 deg:
-    # 2.5 deg keeps it near 230 MiB.
-    "angle_step_deg": (2.5, 90.0, False),
-    "min_points_per_voxel": (0, 10**6, False),
-    "normal_tol_deg": (0.0, 90.0, True),
-    "theta_max_deg": (0.0, 90.0, False),
-    "min_cups": (1, 63, False),
-    "affordance_threshold": (0.0, 1.0, False),
-    "normal_smoothing_px": (0.0, 50.0, False),
-    "open3d_knn": (1, 1000, False),
-    "key_percentile": (0.0, 100.0, False),
-    "dense_chunk": (1, 10**6, False),
-    "contact_tol": (0.0, 1.0, True),
-    "cluster_depth_gap": (0.0, 10.0, True),
-    "cluster_min_pixels": (0, 10**9, False),
-    "dbscan_eps": (0.0, 10.0, True),
-    "dbscan_min_points": (0, 10**6, False),
-    "score_tie_tol": (0.0, 1.0, False),
-    "nms_distance": (0.0, 10.0, True),
-    "nms_angle_deg": (0.0, 180.0, True),
-    "fallback_rotation_weight": (0.0, 10.0, False),
-    "max_memory_bytes": (0, 2**50, True),
-    "contact_sectors": (4, 64, False),
-    "contact_min_coverage": (0.0, 1.0, False),
-    "contact_max_tilt_deg": (0.0, 90.0, True),
-    "contact_max_roughness": (0.0, 0.1, True),
-    "contact_min_seal": (0.0, 1.0, False),
-    "contact_keep": (1, 10**6, False),
-    "contact_max_candidates": (1, 10**7, False),
-    "cylinder_height": (0.0, 1.0, False),
-    "cylinder_margin": (0.0, 0.1, False),
-}
-"""Allowed range of every numeric field; the README's limits come from here."""
+class _Range(NamedTuple):
+    """Closed interval [low, high] of a numeric field, or (low, high] when ``low_open``: the
+    metadata of each numeric field's ``Annotated`` type, checked on construction and quoted by
+    the README's limits. The ranges keep the planner's arithmetic and memory bounded."""
+
+    low: float
+    high: float
+    low_open: bool = False
+
+
+# The kinds of range most fields share.
+_FRACTION = _Range(0.0, 1.0)
+_ANGLE = _Range(0.0, 90.0)
+_NONZERO_ANGLE = _Range(0.0, 90.0, low_open=True)
+_COUNT = _Range(0, 10**6)
+_DISTANCE = _Range(0.0, 10.0, low_open=True)
 
 
 @dataclass(frozen=True)
@@ -126,45 +107,47 @@ class PlannerConfig:
         cylinder_margin: metres added to the cup radius for that clearance.
     """
 
-    voxel_size: float = 0.005
-    angle_step_deg: float = 10.0
-    min_points_per_voxel: int = 10
-    normal_tol_deg: float = 15.0
-    theta_max_deg: float = 60.0
-    min_cups: int = 2
-    affordance_threshold: float = 0.5
+    voxel_size: Annotated[float, _Range(1e-4, 1.0)] = 0.005
+    # The offline direction map is a (D, D) matrix, D ~ 32400 / step^2 at theta_max 90
+    # deg: 2.5 deg keeps it near 230 MiB.
+    angle_step_deg: Annotated[float, _Range(2.5, 90.0)] = 10.0
+    min_points_per_voxel: Annotated[int, _COUNT] = 10
+    normal_tol_deg: Annotated[float, _NONZERO_ANGLE] = 15.0
+    theta_max_deg: Annotated[float, _ANGLE] = 60.0
+    min_cups: Annotated[int, _Range(1, 63)] = 2
+    affordance_threshold: Annotated[float, _FRACTION] = 0.5
     normals: NormalMethod = "image"
-    normal_smoothing_px: float = 1.5
-    open3d_knn: int = 30
-    key_percentile: float = 90.0
+    normal_smoothing_px: Annotated[float, _Range(0.0, 50.0)] = 1.5
+    open3d_knn: Annotated[int, _Range(1, 1000)] = 30
+    key_percentile: Annotated[float, _Range(0.0, 100.0)] = 90.0
     drop_symmetric_yaws: bool = True
     engine: Engine = "sparse"
     tcp_domain: TcpDomain = "padded"
-    dense_chunk: int = 64
-    contact_tol: float | None = None
+    dense_chunk: Annotated[int, _Range(1, 10**6)] = 64
+    contact_tol: Annotated[float | None, _Range(0.0, 1.0, low_open=True)] = None
     normal_check: NormalCheckMode = "remove"
     clustering: ClusterMethod = "image"
-    cluster_depth_gap: float = 0.01
-    cluster_min_pixels: int = 20
-    dbscan_eps: float = 0.01
-    dbscan_min_points: int = 10
-    score_tie_tol: float = 0.05
+    cluster_depth_gap: Annotated[float, _DISTANCE] = 0.01
+    cluster_min_pixels: Annotated[int, _Range(0, 10**9)] = 20
+    dbscan_eps: Annotated[float, _DISTANCE] = 0.01
+    dbscan_min_points: Annotated[int, _COUNT] = 10
+    score_tie_tol: Annotated[float, _FRACTION] = 0.05
     nms: bool = False
-    nms_distance: float = 0.01
-    nms_angle_deg: float | None = None
-    fallback_rotation_weight: float = 0.1
-    max_memory_bytes: int = 2 * 1024**3
+    nms_distance: Annotated[float, _DISTANCE] = 0.01
+    nms_angle_deg: Annotated[float | None, _Range(0.0, 180.0, low_open=True)] = None
+    fallback_rotation_weight: Annotated[float, _Range(0.0, 10.0)] = 0.1
+    max_memory_bytes: Annotated[int, _Range(0, 2**50, low_open=True)] = 2 * 1024**3
     mode: PlanMode = "hybrid"
     contact: bool = True
-    contact_sectors: int = 16
-    contact_min_coverage: float = 0.95
-    contact_max_tilt_deg: float = 10.0
-    contact_max_roughness: float = 0.0025
-    contact_min_seal: float = 0.7
-    contact_keep: int = 8
-    contact_max_candidates: int = 1024
-    cylinder_height: float = 0.10
-    cylinder_margin: float = 0.003
+    contact_sectors: Annotated[int, _Range(4, 64)] = 16
+    contact_min_coverage: Annotated[float, _FRACTION] = 0.95
+    contact_max_tilt_deg: Annotated[float, _NONZERO_ANGLE] = 10.0
+    contact_max_roughness: Annotated[float, _Range(0.0, 0.1, low_open=True)] = 0.0025
+    contact_min_seal: Annotated[float, _FRACTION] = 0.7
+    contact_keep: Annotated[int, _Range(1, 10**6)] = 8
+    contact_max_candidates: Annotated[int, _Range(1, 10**7)] = 1024
+    cylinder_height: Annotated[float, _FRACTION] = 0.10
+    cylinder_margin: Annotated[float, _Range(0.0, 0.1)] = 0.003
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -192,7 +175,7 @@ class PlannerConfig:
                 raise ConfigError(f"config {f.name}: found {value!r}, expected {kind}")
         # Every number must be finite and in a range where the planner's arithmetic and
         # memory stay bounded (None: the derived default of contact_tol / nms_angle_deg).
-        for name, (lo, hi, lo_open) in _RANGES.items():
+        for name, (lo, hi, lo_open) in _ranges().items():
             v = getattr(self, name)
             if v is None:
                 continue
@@ -224,6 +207,18 @@ class PlannerConfig:
     def load(cls, path: str | Path) -> PlannerConfig:
         """Read a TOML file; see :func:`load_config`."""
         return load_config(path)
+
+
+@functools.cache
+def _ranges() -> dict[str, _Range]:
+    """Each numeric field of :class:`PlannerConfig` and its range, in field order."""
+    hints = get_type_hints(PlannerConfig, include_extras=True)
+    return {
+        f.name: meta
+        for f in fields(PlannerConfig)
+        for meta in getattr(hints[f.name], "__metadata__", ())
+        if isinstance(meta, _Range)
+    }
 
 
 def from_mapping(data: dict[str, Any], source: str) -> PlannerConfig:

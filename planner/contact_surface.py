@@ -14,6 +14,11 @@ from functools import lru_cache
 
 import numpy as np
 
+from planner.config import PlannerConfig
+
+# ContactParams' defaults are the planner config's, so that the two never drift apart.
+_PLANNER = PlannerConfig()
+
 REASONS: tuple[str, ...] = (
     "ok",
     "off the objects",
@@ -71,15 +76,15 @@ class ContactParams:
 
     cup_radius: float
     stroke: float = 0.008
-    sectors: int = 16
-    min_coverage: float = 0.95
-    max_tilt_deg: float = 10.0
-    max_roughness: float = 0.0025
+    sectors: int = _PLANNER.contact_sectors
+    min_coverage: float = _PLANNER.contact_min_coverage
+    max_tilt_deg: float = _PLANNER.contact_max_tilt_deg
+    max_roughness: float = _PLANNER.contact_max_roughness
     lip_tolerance: float = 0.003
-    min_seal: float = 0.7
-    cylinder_height: float = 0.10
-    cylinder_margin: float = 0.003
-    min_cups: int = 2
+    min_seal: float = _PLANNER.contact_min_seal
+    cylinder_height: float = _PLANNER.cylinder_height
+    cylinder_margin: float = _PLANNER.cylinder_margin
+    min_cups: int = _PLANNER.min_cups
     cylinder_detail: int = 1
 
 

@@ -10,6 +10,9 @@ Both engines return the same :class:`Candidates`: every (orientation, TCP cell) 
   looks the other cups up in a padded occupancy array, so each candidate is produced once
   and nothing is sorted or scanned densely. Its loop is compiled (planner/compiled.py): each
   early stop (a lower cup occupied, too few cups left) is a break, not a filtered copy.
+
+A little over 400 lines on purpose: both engines stay in one module with the candidate format
+and the memory estimates they share, which their equivalence tests compare side by side.
 """
 
 from __future__ import annotations
@@ -45,7 +48,7 @@ class Candidates:
 
     @property
     def count(self) -> int:
-        return int(self.orientation.shape[0])
+        return len(self.orientation)
 
     @staticmethod
     def empty() -> Candidates:

@@ -65,25 +65,27 @@ BACK_OFF_M = 0.03
 class JudgeConfig:
     """Geometry of the judge (metres); the defaults are the module docstring's."""
 
+    # In the order of the module docstring's steps.
+    stroke_m: float = 0.010
+    """How far from the cup centre along a the contact may lie, either way (step 1)."""
+    cylinder_height_m: float = 0.10
+    """Length of the cup's body along -a above the contact; the rays start there (2)."""
     band_m: float = 0.001
     """Half-width of the lip band: rays at r - band, r and r + band."""
-    bins: int = 72
-    """Angular bins of the ring (5 deg each)."""
+    bins: int = 360 // 5
+    """Angular bins of the ring, 5 deg each."""
     rays_per_bin: int = 2
+    """Angles sampled in each bin, at each of the band's three radii."""
     interior_pitch_m: float = 0.001
     """Pitch of the polar grid of rays inside the ring."""
-    cylinder_height_m: float = 0.10
-    """Length of the cup's body along -a above the contact; the rays start there."""
     clearance_m: float = 0.005
-    """Height above the contact plane beyond which a foreign surface in the body collides."""
-    inside_max_m: float = 0.005
-    """Height above the lip's plane beyond which the object touches the cup's inside."""
+    """Height above the contact plane beyond which a foreign surface in the body collides (3)."""
     void_depth_m: float = 0.010
-    """Depth below the contact plane within which a bin must meet a surface."""
-    stroke_m: float = 0.010
-    """How far from the cup centre along a the contact may lie, either way."""
+    """Depth below the contact plane within which a bin must meet a surface (4)."""
+    inside_max_m: float = 0.005
+    """Height above the lip's plane beyond which the object touches the cup's inside (5)."""
     threshold: float = SEAL_THRESHOLD
-    """Score at which a cup seals."""
+    """Score at which a cup seals (6)."""
 
 
 @dataclass(frozen=True)
