@@ -14,7 +14,7 @@ import numpy as np
 from scipy import ndimage
 from tqdm import tqdm
 
-from planner.errors import InputFileError
+from planner.errors import ConfigError, InputFileError
 
 TRAIN_SETS = ("boxes", "fruits", "daily")
 
@@ -64,10 +64,18 @@ class Sample:
     name: str
 
 
-def load_samples(folder: str | Path, tilted_views: int = 0) -> list[Sample]:
+TARGETS = ("seal", "suction")
+"""What a model learns: the ground-truth seal map, or SuctionNet-1Billion's suction score, the
+seal map times the wrench score (:mod:`planner.scenes.wrench`)."""
+
+
+def load_samples(folder: str | Path, tilted_views: int = 0, targets: str = "seal") -> list[Sample]:
     """Every generated bin (``*.npz`` with ``truth_affordance``) in ``folder``, by name, and
     after each ``tilted_views`` re-renderings of it from tilted cameras
-    (:func:`tilted_view`), cached under ``folder/tilted`` once rendered."""
+    (:func:`tilted_view`), cached under ``folder/tilted`` once rendered. ``targets``: one of
+    :data:`TARGETS`."""
+    if targets not in TARGETS:
+        raise ConfigError(f"targets {targets!r}: unknown, expected one of {list(TARGETS)}")
     from planner.scene import Scene
 
     root = Path(folder)
@@ -85,23 +93,23 @@ def load_samples(folder: str | Path, tilted_views: int = 0) -> list[Sample]:
                 f"bin {str(f)!r}: no ground-truth seal map (truth_affordance), expected a bin "
                 "from 'multicup scenes generate'"
             )
+        target = np.asarray(s.truth["affordance"], dtype=np.float32)
+        if targets == "suction":
+            from planner.scenes.wrench import scene_wrench_map
+
+            target = target * scene_wrench_map(s.truth, s.K.astype(np.float64))
         out.append(
-            Sample(
-                s.depth.astype(np.float32),
-                np.asarray(s.truth["affordance"], dtype=np.float32),
-                s.K.astype(np.float64),
-                s.color,
-                s.name,
-            )
+            Sample(s.depth.astype(np.float32), target, s.K.astype(np.float64), s.color, s.name)
         )
+        suffix = "" if targets == "seal" else f"-{targets}"
         for v in range(tilted_views):
-            cache = root / "tilted" / f"{s.name}-t{v}.npz"
+            cache = root / "tilted" / f"{s.name}-t{v}{suffix}.npz"
             if cache.is_file():
                 with np.load(cache) as z:
                     out.append(Sample(z["depth"], z["target"], z["K"], None, cache.stem))
                 continue
             rng = np.random.default_rng([zlib.crc32(s.name.encode()), v])
-            view = tilted_view(s.truth, s.depth.shape, rng, cache.stem)
+            view = tilted_view(s.truth, s.depth.shape, rng, cache.stem, targets=targets)
             cache.parent.mkdir(exist_ok=True)
             tmp = cache.with_suffix(".tmp.npz")
             np.savez_compressed(tmp, depth=view.depth, target=view.target, K=view.K)
@@ -138,10 +146,12 @@ def tilted_view(
     rng: np.random.Generator,
     name: str,
     cup_radius: float = 0.01,
+    targets: str = "seal",
 ) -> Sample:
     """A generated bin's true meshes seen again from :func:`tilted_pose`, with the bins'
     sensor model (noise growing with the square of the distance, dropouts at depth edges)
-    and its ground-truth seal map (:func:`planner.scenes.seal.truth_affordance`)."""
+    and its ground-truth seal map (:func:`planner.scenes.seal.truth_affordance`), times the
+    wrench score from that camera with ``targets="suction"``."""
     from planner.scenes.primitives import intrinsics
     from planner.scenes.raycast import cast
     from planner.scenes.seal import truth_affordance
@@ -149,9 +159,15 @@ def tilted_view(
 
     h, w = shape
     K = intrinsics(w, h)
-    meshes = camera_frame_meshes({**truth, "camera_pose": tilted_pose(rng)})
+    pose = tilted_pose(rng)
+    meshes = camera_frame_meshes({**truth, "camera_pose": pose})
     depth, obj, normals = cast(list(meshes), K, w, h)
     target = truth_affordance(depth, K, normals, obj, cup_radius)
+    if targets == "suction":
+        from planner.scenes.wrench import scene_wrench_map
+
+        seen = {"camera_pose": pose, "depth": depth, "normals": normals, "object_id": obj}
+        target = target * scene_wrench_map({**truth, **seen}, K, cup_radius)
     sigma = 0.0006 + 0.0012 * (depth / 0.7) ** 2
     measured = depth + rng.normal(size=depth.shape) * sigma
     gy, gx = np.gradient(depth)

@@ -80,6 +80,9 @@ class TrainConfig:
     """Steps between fresh pools (augmenting a bin costs as much as a training step)."""
     tilted_views: int = 1
     """Re-renderings of each bin from a tilted camera (:func:`tilted_view`) added to the data."""
+    targets: str = "seal"
+    """What the model learns (planner.affordance_data.TARGETS): the seal map, or "suction",
+    SuctionNet-1Billion's seal x wrench score."""
     lr: float = 2e-3
     weight_decay: float = 1e-5
     seed: int = 0
@@ -141,7 +144,7 @@ def _train(
     net_config: NetConfig,
     progress: bool,
 ) -> TrainResult:
-    samples = bins if isinstance(bins, list) else load_samples(bins, cfg.tilted_views)
+    samples = bins if isinstance(bins, list) else load_samples(bins, cfg.tilted_views, cfg.targets)
     torch.manual_seed(cfg.seed)
     net = AffordanceNet(net_config)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -221,6 +224,7 @@ def _train(
     info = {
         "trained_on": len(samples),
         "tilted_views": cfg.tilted_views,
+        "targets": cfg.targets,
         "sets": {
             k: sum(n.startswith(k) for n in names) for k in sorted({n.split("-")[0] for n in names})
         },
@@ -247,7 +251,7 @@ def cmd_train(args: Any) -> int:
     if args.generate:
         generate_training_bins(args.bins, args.generate, seed=args.data_seed)
     # The flags of the same names; the rest of TrainConfig keeps its defaults.
-    flags = ("steps", "batch", "crop", "lr", "seed", "tilted_views")
+    flags = ("steps", "batch", "crop", "lr", "seed", "tilted_views", "targets")
     cfg = TrainConfig(**{name: getattr(args, name) for name in flags})
     r = train(args.bins, args.out, cfg, threads=args.threads)
     resumed = f", resumed at step {r.resumed_from}" if r.resumed_from else ""

@@ -173,6 +173,12 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     at.add_argument(
         "--tilted-views", type=int, default=1, help="re-renderings of each bin, tilted camera"
     )
+    at.add_argument(
+        "--targets",
+        choices=["seal", "suction"],
+        default="seal",
+        help="learn the seal map, or SuctionNet-1Billion's suction score (seal x wrench)",
+    )
     at.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     at.set_defaults(func=_cmd_affordance_train)
     ae = afs.add_parser("eval", help="top-k seal precision (SuctionNet style) of the maps")
