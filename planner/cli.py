@@ -175,7 +175,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     )
     at.add_argument(
         "--targets",
-        choices=["seal", "suction"],
+        choices=["seal", "suction"],  # planner.affordance_data.TARGETS, not imported at start
         default="seal",
         help="learn the seal map, or SuctionNet-1Billion's suction score (seal x wrench)",
     )

@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from planner.scenes.wrench import mesh_centroid, scene_wrench_map, wrench_map, wrench_threshold
+from planner.scenes.truth_meshes import mesh_centroid
+from planner.scenes.wrench import scene_wrench_map, wrench_map, wrench_threshold
 
 
 def flat_scene(

@@ -35,12 +35,33 @@ MESH_KEYS = (
 )
 
 
+def _tetrahedra(
+    vertices: np.ndarray, faces: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each face's corners a, b, c (F, 3) and six times the signed volume (F,) of the
+    tetrahedron it spans with the origin."""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    return a, b, c, np.einsum("ij,ij->i", a, np.cross(b, c))
+
+
 def outward_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(F, 3) faces of a closed, consistently wound mesh turned so that its signed volume is
     positive (normals outwards): a ray that meets a face from behind started inside."""
-    a, b, c = (vertices[faces[:, k]] for k in range(3))
-    vol = float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum())
+    vol = float(_tetrahedra(vertices, faces)[3].sum())
     return faces[:, ::-1].copy() if vol < 0 else faces
+
+
+def mesh_centroid(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Centre of mass (3,) metres of the solid a closed, outward-wound mesh bounds, uniform
+    density (signed tetrahedra from the origin); the vertices' mean for a degenerate one."""
+    v = np.asarray(vertices, dtype=np.float64)
+    if len(faces) == 0:
+        return v.mean(axis=0) if len(v) else np.zeros(3)
+    a, b, c, vol = _tetrahedra(v, np.asarray(faces))
+    total = vol.sum()
+    if abs(total) < 1e-15:
+        return v.mean(axis=0)
+    return (vol[:, None] * (a + b + c)).sum(axis=0) / (4.0 * total)
 
 
 def pack_meshes(meshes: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, np.ndarray]:

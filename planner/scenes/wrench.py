@@ -23,6 +23,8 @@ import math
 import numpy as np
 
 from planner.points import backproject
+from planner.scenes.truth_meshes import mesh_centroid, unpack_meshes
+from planner.short_axes import lengths
 
 STIFFNESS = 15.6
 """SuctionNet-1Billion's k of the wrench threshold (N/m per kg, with the radius in metres)."""
@@ -33,20 +35,6 @@ GRAVITY = 9.8
 def wrench_threshold(cup_radius: float) -> float:
     """The largest bending moment per kg of object, N m / kg: k r pi sqrt(2)."""
     return STIFFNESS * cup_radius * math.pi * math.sqrt(2.0)
-
-
-def mesh_centroid(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Centre of mass (3,) metres of the solid a closed, outward-wound mesh bounds, uniform
-    density (signed tetrahedra from the origin); the vertices' mean for a degenerate one."""
-    v = np.asarray(vertices, dtype=np.float64)
-    if len(faces) == 0:
-        return v.mean(axis=0) if len(v) else np.zeros(3)
-    a, b, c = (v[np.asarray(faces)[:, i]] for i in range(3))
-    vol = np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
-    total = vol.sum()
-    if abs(total) < 1e-15:
-        return v.mean(axis=0)
-    return (vol[:, None] * (a + b + c) / 4.0).sum(axis=0) / total
 
 
 def wrench_map(
@@ -76,11 +64,12 @@ def wrench_map(
     g = GRAVITY * np.asarray(gravity, dtype=np.float64) / np.linalg.norm(gravity)
     tau = np.cross(c - p, g)
     axis = np.asarray(normals, dtype=np.float64)[on]
-    length = np.linalg.norm(axis, axis=1, keepdims=True)
-    axis = np.where(length > 0.5, axis / np.maximum(length, 1e-12), 0.0)
+    length = lengths(axis)
+    known = length > 0.5  # pixels without a normal score 0
+    axis = np.where(known[:, None], axis / np.maximum(length, 1e-12)[:, None], 0.0)
     tau_perp = tau - np.einsum("ij,ij->i", tau, axis)[:, None] * axis
-    score = 1.0 - np.minimum(1.0, np.linalg.norm(tau_perp, axis=1) / wrench_threshold(cup_radius))
-    out[rows, cols] = np.where(length[:, 0] > 0.5, score, 0.0)
+    score = 1.0 - np.minimum(1.0, lengths(tau_perp) / wrench_threshold(cup_radius))
+    out[rows, cols] = np.where(known, score, 0.0)
     return out
 
 
@@ -89,8 +78,6 @@ def scene_wrench_map(
 ) -> np.ndarray:
     """:func:`wrench_map` of a generated scene from its truth (true depth, normals, object ids,
     object meshes and poses, camera pose)."""
-    from planner.scenes.truth_meshes import unpack_meshes
-
     T_cw = np.linalg.inv(np.asarray(truth["camera_pose"], dtype=np.float64))
     poses = np.asarray(truth["poses"], dtype=np.float64)
     centres = []
