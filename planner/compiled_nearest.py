@@ -16,28 +16,71 @@ from numba import njit
 from planner.compiled import cup_coordinate
 from planner.compiled_bound import cube_of, may_pass
 
+INF_BITS = np.int64(0x7FF0000000000000)
+"""The bits of +inf as int64: above those of every finite non-negative double."""
+
+
+@njit(cache=True, inline="always")
+def _squared_distances(
+    c: np.ndarray, columns: np.ndarray, s0: int, s1: int, buf: np.ndarray, bits: np.ndarray
+) -> np.int64:
+    """Writes the squared distances (metres^2) from ``c`` (3,) to the points s0..s1 of the
+    (3, N) ``columns`` into ``buf``, and returns the least of them as int64 bits (``bits`` is
+    ``buf`` viewed as int64; :data:`INF_BITS` for none).
+
+    Why it is written this way: both loops are vectorised (8 doubles a step), and the plain
+    loop a point at a time was not. numba checks each signed index for wrap-around (a
+    negative index counts from the end), and that check kept LLVM from vectorising; an
+    unsigned index has none. LLVM does not vectorise a floating-point minimum without
+    fast-math flags on the whole function, but the bits of non-negative doubles order as
+    int64 do, and an integer minimum it vectorises. Each distance is summed as
+    ``dx*dx + dy*dy + dz*dz`` with no fused multiply-add, as before, so the values and the
+    answers are the same (the KD-tree tests). The real scene with two cups: 6.7 -> 5.2 ms
+    for the check's kernel, one thread; 16 cups 191 -> 154-174 ms."""
+    n = np.uint64(s1 - s0)
+    first = np.uint64(s0)
+    xs, ys, zs = columns[0], columns[1], columns[2]
+    c0, c1, c2 = c[0], c[1], c[2]
+    for k in range(n):
+        dx = xs[first + k] - c0
+        dy = ys[first + k] - c1
+        dz = zs[first + k] - c2
+        buf[k] = dx * dx + dy * dy + dz * dz
+    least = INF_BITS
+    for k in range(n):
+        v = bits[k]
+        least = v if v < least else least
+    return least
+
 
 @njit(cache=True)
 def _scan(
-    c: np.ndarray, points: np.ndarray, s0: int, s1: int, best: float, best_j: int
+    c: np.ndarray,
+    columns: np.ndarray,
+    s0: int,
+    s1: int,
+    best: float,
+    best_j: int,
+    buf: np.ndarray,
+    bits: np.ndarray,
 ) -> tuple[float, int]:
-    """Nearest of the points[s0:s1] (sorted by cube) to ``c`` if nearer than ``best`` (squared
-    metres); of two at one distance (which measured data never shows) the lower index.
+    """Nearest of the points s0..s1 (sorted by cube; (3, N) ``columns``) to ``c`` if nearer
+    than ``best`` (squared metres); of two at one distance (which measured data never shows)
+    the lower index. ``buf`` and ``bits``: scratch for a run, a float64 array and its int64
+    view, one element longer than the longest run.
 
-    The run's own nearest first, by a plain strict minimum (the lowest index of a tie within
-    the run, as indices rise), then the tie with ``best`` from other runs: with the tie test
-    inside the loop LLVM kept a second branch per point, and the check took 1.46x as long
-    (the real scene with two cups: 8.1 -> 5.6 ms, the same answers)."""
-    rb = np.inf
-    rj = -1
-    c0, c1, c2 = c[0], c[1], c[2]
-    for s in range(s0, s1):
-        dx = points[s, 0] - c0
-        dy = points[s, 1] - c1
-        dz = points[s, 2] - c2
-        d2 = dx * dx + dy * dy + dz * dz
-        if d2 < rb:
-            rb, rj = d2, s
+    The run's least distance first (vectorised), and its index only when it can beat or tie
+    ``best``: most runs of the cubes around the centre's hold nothing nearer."""
+    least = _squared_distances(c, columns, s0, s1, buf, bits)
+    n = np.uint64(s1 - s0)
+    buf[n] = best
+    if least > bits[n] or (least == bits[n] and best_j < 0):
+        return best, best_j
+    # The first point at the least distance: the lowest index of a tie within the run.
+    k = np.uint64(0)
+    while bits[k] != least:
+        k += np.uint64(1)
+    rb, rj = float(buf[k]), s0 + int(np.int64(k))
     if rb < best or (rb == best and best_j >= 0 and rj < best_j):
         return rb, rj
     return best, best_j
@@ -75,7 +118,7 @@ def nearest_checks(
     mask: np.ndarray,
     rotations: np.ndarray,
     cup_positions: np.ndarray,
-    points: np.ndarray,
+    columns: np.ndarray,
     normals: np.ndarray,
     order: np.ndarray,
     starts: np.ndarray,
@@ -92,11 +135,12 @@ def nearest_checks(
     """The normal check's per-cup verdicts for C candidates, as ``check_normals`` finds them.
 
     ``orientation``: (C,); ``tcp``: (C, 3) metres (see ``cells``); ``mask``: (C,) active cups;
-    ``rotations``: (K, 3, 3); ``cup_positions``: (n, 3). ``points`` (N, 3) are the affordable
-    points sorted by cube (cubes of ``cell`` metres from ``lo`` over ``dims``), ``order`` their
-    original indices and ``starts`` (cubes + 1,) where each cube's run begins; ``normals``
-    (N, 3) are in the original order. The nearest point within ``contact_tol`` (strictly, as
-    scipy's KD-tree) must have a normal with -n . approach >= ``cos_tol``. ``bound``: the
+    ``rotations``: (K, 3, 3); ``cup_positions``: (n, 3). ``columns`` (3, N) are the x, y and z
+    of the affordable points sorted by cube (cubes of ``cell`` metres from ``lo`` over
+    ``dims``), ``order`` their original indices and ``starts`` (cubes + 1,) where each cube's
+    run begins; ``normals`` (N, 3) are in the original order. The nearest point within
+    ``contact_tol`` (strictly, as scipy's KD-tree) must have a normal with
+    -n . approach >= ``cos_tol``. ``bound``: the
     words, column, lo, dims and cube of a :class:`planner.normal_bound.NormalBound` (no
     words: none); a cup it rules out fails without its nearest-point search. ``cells``: the
     (C, 3) int64 TCP cells, the grid's (3,) origin and voxel size (metres), from which each
@@ -128,6 +172,10 @@ def nearest_checks(
     tol2 = contact_tol * contact_tol
     ruled_out = 0
     c = np.empty(3)
+    # Scratch for the scans: a run's squared distances, and one more slot for the best.
+    buf = np.empty(_longest_run(starts) + 1)
+    bits = buf.view(np.int64)
+    binned = (columns, starts, lo, dims, cell)
     for r in range(n_c):
         o = orientation[r]
         a0, a1, a2 = rotations[o, 0, 2], rotations[o, 1, 2], rotations[o, 2, 2]
@@ -153,7 +201,7 @@ def nearest_checks(
             if use_bound and not may_pass(c, column[o], words, b_lo, b_dims, b_cube):
                 # Fails either way; the search would only have said why.
                 ruled_out += 1
-                if not touches(c, (points, starts, lo, dims, cell), tol2):
+                if not touches(c, binned, tol2, buf, bits):
                     no_contact[r] = True
                 if relax and n_ok + (n_active - seen) >= min_cups:
                     continue
@@ -163,7 +211,7 @@ def nearest_checks(
             g0, g1, g2, q = cube_of(c[0], c[1], c[2], lo, dims, cell)
             # The cube holding the centre first: its nearest point bounds the search at once.
             if q >= 0:
-                best, best_j = _scan(c, points, starts[q], starts[q + 1], best, best_j)
+                best, best_j = _scan(c, columns, starts[q], starts[q + 1], best, best_j, buf, bits)
             # Only cubes within the best distance so far can hold a nearer point.
             x0, x1, y0, y1, z0, z1 = _cubes_within(c, np.sqrt(best), lo, dims, cell)
             for x in range(x0, x1):
@@ -179,7 +227,9 @@ def nearest_checks(
                         if gx * gx + gy * gy + gz * gz >= best:
                             continue
                         q = (x * dims[1] + y) * dims[2] + z
-                        best, best_j = _scan(c, points, starts[q], starts[q + 1], best, best_j)
+                        best, best_j = _scan(
+                            c, columns, starts[q], starts[q + 1], best, best_j, buf, bits
+                        )
             if best_j >= 0:
                 best_j = order[best_j]
             good = False
@@ -205,39 +255,51 @@ def nearest_checks(
 
 
 @njit(cache=True)
+def _longest_run(starts: np.ndarray) -> int:
+    """The most points any cube holds, from its (cubes + 1,) run starts."""
+    most = 0
+    for q in range(starts.size - 1):
+        most = max(most, starts[q + 1] - starts[q])
+    return most
+
+
+@njit(cache=True)
 def touches(
-    c: np.ndarray, binned: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float], tol2: float
+    c: np.ndarray,
+    binned: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float],
+    tol2: float,
+    buf: np.ndarray,
+    bits: np.ndarray,
 ) -> bool:
-    """Whether any of the ``binned`` points (planner/normal_check.py ``PointBins``: points,
-    starts, lo, dims, cell) lies within sqrt(tol2) metres of ``c`` (strictly, as the
-    nearest-point search): the own cube first, and the first point found ends it."""
-    points, starts, lo, dims, cell = binned
+    """Whether any of the ``binned`` points (planner/normal_check.py ``PointBins``: (3, N)
+    columns, starts, lo, dims, cell) lies within sqrt(tol2) metres of ``c`` (strictly, as the
+    nearest-point search): the own cube first, then the cubes the ball reaches, and the first
+    run with a point within it ends it. ``buf``, ``bits``: the scans' scratch (``_scan``)."""
+    columns, starts, lo, dims, cell = binned
+    buf[0] = tol2
+    limit = bits[0]
     g0, g1, g2, q = cube_of(c[0], c[1], c[2], lo, dims, cell)
     if q >= 0:
         # Cubes of half contact_tol (a dense cloud): any point in the own cube is within
         # its diagonal, 0.87 contact_tol.
         if starts[q + 1] > starts[q] and 3.0 * cell * cell < 0.99 * tol2:
             return True
-        if _any_within(c, points, starts[q], starts[q + 1], tol2):
+        if _squared_distances(c, columns, starts[q], starts[q + 1], buf, bits) < limit:
             return True
     x0, x1, y0, y1, z0, z1 = _cubes_within(c, np.sqrt(tol2), lo, dims, cell)
     for x in range(x0, x1):
+        gx = _gap(c[0], lo[0] + x * cell, cell)
         for y in range(y0, y1):
+            gy = _gap(c[1], lo[1] + y * cell, cell)
+            if gx * gx + gy * gy >= tol2:
+                continue
             for z in range(z0, z1):
                 if x == g0 and y == g1 and z == g2:
                     continue
+                gz = _gap(c[2], lo[2] + z * cell, cell)
+                if gx * gx + gy * gy + gz * gz >= tol2:
+                    continue
                 q = (x * dims[1] + y) * dims[2] + z
-                if _any_within(c, points, starts[q], starts[q + 1], tol2):
+                if _squared_distances(c, columns, starts[q], starts[q + 1], buf, bits) < limit:
                     return True
-    return False
-
-
-@njit(cache=True, inline="always")
-def _any_within(c: np.ndarray, points: np.ndarray, s0: int, s1: int, tol2: float) -> bool:
-    for s in range(s0, s1):
-        dx = points[s, 0] - c[0]
-        dy = points[s, 1] - c[1]
-        dz = points[s, 2] - c[2]
-        if dx * dx + dy * dy + dz * dz < tol2:
-            return True
     return False

@@ -221,6 +221,8 @@ class PointBins:
 
     Attributes:
         points: (N, 3) float64 metres, sorted cube by cube.
+        columns: (3, N) float64, the same points' x, y and z rows, which the compiled scan
+            reads (planner/compiled_nearest.py: a column a coordinate is what it vectorises).
         order: (N,) int64 original index of each sorted point (a stable sort).
         starts: (cubes + 1,) int64 where each cube's run of points begins.
         lo: (3,) metres, the origin of cube (0, 0, 0). dims: (3,) cubes per axis.
@@ -228,6 +230,7 @@ class PointBins:
     """
 
     points: np.ndarray
+    columns: np.ndarray
     order: np.ndarray
     starts: np.ndarray
     lo: np.ndarray
@@ -243,7 +246,7 @@ def _bin(points: np.ndarray, cell: float) -> PointBins | None:
     key = cube_keys(points, lo, dims, cell)
     order, starts = bucket_order(key, int(np.prod(dims)))
     rows = take_rows(np.ascontiguousarray(points, dtype=np.float64), order)
-    return PointBins(rows, order, starts, lo, dims, cell)
+    return PointBins(rows, np.ascontiguousarray(rows.T), order, starts, lo, dims, cell)
 
 
 def bin_points(points: np.ndarray, contact_tol: float) -> PointBins | None:
@@ -306,7 +309,7 @@ def check_normals_binned(
             cands.mask[a:b],
             rotations,
             cup_positions,
-            bins.points,
+            bins.columns,
             normals,
             bins.order,
             bins.starts,
