@@ -131,7 +131,8 @@ def nearest_checks(
     relax: bool,
     bound: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float],
     cells: tuple[np.ndarray, np.ndarray, float],
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    out: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+) -> tuple[np.ndarray, int]:
     """The normal check's per-cup verdicts for C candidates, as ``check_normals`` finds them.
 
     ``orientation``: (C,); ``tcp``: (C, 3) metres (see ``cells``); ``mask``: (C,) active cups;
@@ -148,11 +149,17 @@ def nearest_checks(
     centres took 34 ms to make and 55 MB), with ``tcp`` then (0, 3); or no cells, then
     ``tcp`` gives the TCPs.
 
+    ``out``: the verdicts, written here: ok (C, n) (a checked cup passed) and failed (C, n)
+    (a checked cup failed) bool, both given False; alive (C,), given True; no_contact (C,)
+    (a checked cup touched nothing), given False. The caller makes them once for all the
+    slices that threads check (planner/normal_check.py): each slice's own, joined afterwards,
+    made and copied 16 MB for 512k 16-cup candidates.
+
     Returns contact (A, n) int64 of the A candidates left alive, in order (-1: none or not
-    checked, and unspecified for a failed cup, whose contact the check does not keep), ok
-    (C, n), checked (C, n), alive (C,) and no_contact (C,) bool, and how many cups the bound
-    failed. Only alive rows get a contact row: a (C, n) one filled with -1 for all took 8 ms
-    of every chunk of 246k 16-cup candidates, most of which die at their first cup.
+    checked, and unspecified for a failed cup, whose contact the check does not keep), and
+    how many cups the bound failed. Only alive rows get a contact row: a (C, n) one filled
+    with -1 for all took 8 ms of every chunk of 246k 16-cup candidates, most of which die
+    at their first cup.
     """
     words, column, b_lo, b_dims, b_cube = bound
     use_bound = words.shape[0] > 0
@@ -165,10 +172,7 @@ def nearest_checks(
     # the pages beyond the survivors' are never touched.
     contact = np.empty((n_c, n_cups), np.int64)
     slot = 0
-    ok = np.zeros((n_c, n_cups), np.bool_)
-    checked = np.zeros((n_c, n_cups), np.bool_)
-    alive = np.ones(n_c, np.bool_)
-    no_contact = np.zeros(n_c, np.bool_)
+    ok, failed, alive, no_contact = out
     tol2 = contact_tol * contact_tol
     ruled_out = 0
     c = np.empty(3)
@@ -197,10 +201,10 @@ def nearest_checks(
             seen += 1
             for d in range(3):
                 c[d] = cup_coordinate(rotations, o, tp, 0, cup_positions, i, d)
-            checked[r, i] = True
             if use_bound and not may_pass(c, column[o], words, b_lo, b_dims, b_cube):
                 # Fails either way; the search would only have said why.
                 ruled_out += 1
+                failed[r, i] = True
                 if not touches(c, binned, tol2, buf, bits):
                     no_contact[r] = True
                 if relax and n_ok + (n_active - seen) >= min_cups:
@@ -242,6 +246,8 @@ def nearest_checks(
             ok[r, i] = good
             if good:
                 n_ok += 1
+            else:
+                failed[r, i] = True
             if relax:
                 if n_ok + (n_active - seen) < min_cups:
                     alive[r] = False
@@ -251,7 +257,7 @@ def nearest_checks(
                 break
         if alive[r]:
             slot += 1
-    return contact[:slot].copy(), ok, checked, alive, no_contact, ruled_out
+    return contact[:slot].copy(), ruled_out
 
 
 @njit(cache=True)

@@ -125,27 +125,28 @@ def check_normals(
             dead = rows[~good]
         no_contact[rows[~touching]] = True
         alive[dead] = False
-    return _verdicts(cands, contact, ok_cups, checked, alive, no_contact, rule)
+    # Cups checked and found wanting; unchecked cups of a dropped candidate are not blamed.
+    failed = checked & ~ok_cups
+    return _verdicts(cands, contact, ok_cups, failed, alive, no_contact, rule)
 
 
 def _verdicts(
     cands: Candidates,
     contact: np.ndarray,
     ok_cups: np.ndarray,
-    checked: np.ndarray,
+    failed: np.ndarray,
     alive: np.ndarray,
     no_contact: np.ndarray,
     rule: NormalRule,
     ruled_out: int = 0,
     compact: bool = False,
 ) -> CheckedCandidates:
-    """The check's result from its per-cup findings: (C, n) contact, ok and checked cups (only
-    active ones are checked), (C,) alive (not dropped on the way) and no_contact (a checked cup
-    touched nothing). ``compact``: ``contact`` holds the alive rows' only, in order."""
+    """The check's result from its per-cup findings: (C, n) contact, cups checked and passed
+    (ok) and checked and failed (only active ones are checked), (C,) alive (not dropped on the
+    way) and no_contact (a checked cup touched nothing). ``compact``: ``contact`` holds the
+    alive rows' only, in order."""
     min_cups, relax = rule.min_cups, rule.relax
     n_cups = contact.shape[1]
-    # Cups checked and found wanting; unchecked cups of a dropped candidate are not blamed.
-    failed = checked & ~ok_cups
     dropped_c = int(np.count_nonzero(~alive & no_contact))
     dropped_n = int(np.count_nonzero(~alive & ~no_contact))
     if relax:
@@ -300,9 +301,14 @@ def check_normals_binned(
     normals = np.ascontiguousarray(normals, dtype=np.float64)
     bound_args = NO_BOUND if bound is None else bound.as_args()
 
-    def run(
-        a: int, b: int
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    # The verdicts, made once and written by each slice in place (see nearest_checks).
+    n_cups = cup_positions.shape[0]
+    ok = np.zeros((cands.count, n_cups), bool)
+    failed = np.zeros((cands.count, n_cups), bool)
+    alive = np.ones(cands.count, bool)
+    no_contact = np.zeros(cands.count, bool)
+
+    def run(a: int, b: int) -> tuple[np.ndarray, int]:
         return nearest_checks(
             cands.orientation[a:b],
             tcp[a:b],
@@ -322,14 +328,11 @@ def check_normals_binned(
             rule.relax,
             bound_args,
             (cells[0][a:b], cells[1], cells[2]),
+            (ok[a:b], failed[a:b], alive[a:b], no_contact[a:b]),
         )
 
     # Candidates are checked one by one: slices of them in threads give the same rows.
     parts = map_slices(run, cands.count, PARALLEL_MIN_CANDIDATES)
-    joined: list[np.ndarray] = [
-        np.asarray(parts[0][j]) if len(parts) == 1 else np.concatenate([p[j] for p in parts])
-        for j in range(5)
-    ]
-    contact, ok, checked, alive, no_contact = joined
-    ruled_out = sum(int(p[5]) for p in parts)
-    return _verdicts(cands, contact, ok, checked, alive, no_contact, rule, ruled_out, True)
+    contact = parts[0][0] if len(parts) == 1 else np.concatenate([p[0] for p in parts])
+    ruled_out = sum(int(p[1]) for p in parts)
+    return _verdicts(cands, contact, ok, failed, alive, no_contact, rule, ruled_out, True)
