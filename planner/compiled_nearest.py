@@ -122,6 +122,7 @@ def nearest_checks(
     normals: np.ndarray,
     order: np.ndarray,
     starts: np.ndarray,
+    probes: np.ndarray,
     lo: np.ndarray,
     dims: np.ndarray,
     cell: float,
@@ -139,7 +140,8 @@ def nearest_checks(
     ``rotations``: (K, 3, 3); ``cup_positions``: (n, 3). ``columns`` (3, N) are the x, y and z
     of the affordable points sorted by cube (cubes of ``cell`` metres from ``lo`` over
     ``dims``), ``order`` their original indices and ``starts`` (cubes + 1,) where each cube's
-    run begins; ``normals`` (N, 3) are in the original order. The nearest point within
+    run begins, ``probes`` (cubes,) each cube's point nearest its centre (:func:`cube_probes`);
+    ``normals`` (N, 3) are in the original order. The nearest point within
     ``contact_tol`` (strictly, as scipy's KD-tree) must have a normal with
     -n . approach >= ``cos_tol``. ``bound``: the
     words, column, lo, dims and cube of a :class:`planner.normal_bound.NormalBound` (no
@@ -180,6 +182,7 @@ def nearest_checks(
     buf = np.empty(_longest_run(starts) + 1)
     bits = buf.view(np.int64)
     binned = (columns, starts, lo, dims, cell)
+    probed = (columns, probes, lo, dims, cell)
     for r in range(n_c):
         o = orientation[r]
         a0, a1, a2 = rotations[o, 0, 2], rotations[o, 1, 2], rotations[o, 2, 2]
@@ -205,7 +208,7 @@ def nearest_checks(
                 # Fails either way; the search would only have said why.
                 ruled_out += 1
                 failed[r, i] = True
-                if not touches(c, binned, tol2, buf, bits):
+                if not (probe_touches(c, probed, tol2) or touches(c, binned, tol2, buf, bits)):
                     no_contact[r] = True
                 if relax and n_ok + (n_active - seen) >= min_cups:
                     continue
@@ -309,3 +312,50 @@ def touches(
                 if _squared_distances(c, columns, starts[q], starts[q + 1], buf, bits) < limit:
                     return True
     return False
+
+
+@njit(cache=True)
+def cube_probes(
+    columns: np.ndarray, starts: np.ndarray, lo: np.ndarray, dims: np.ndarray, cell: float
+) -> np.ndarray:
+    """(cubes,) int64: in each cube (``starts`` over the (3, N) sorted ``columns``, cubes of
+    ``cell`` metres from ``lo`` over ``dims``) the point nearest the cube's centre (the first
+    of a tie), -1 for an empty cube."""
+    n_cubes = starts.size - 1
+    out = np.full(n_cubes, -1, np.int64)
+    ny, nz = dims[1], dims[2]
+    for q in range(n_cubes):
+        if starts[q] == starts[q + 1]:
+            continue
+        cx = lo[0] + (q // (ny * nz) + 0.5) * cell
+        cy = lo[1] + ((q // nz) % ny + 0.5) * cell
+        cz = lo[2] + (q % nz + 0.5) * cell
+        best = np.inf
+        for s in range(starts[q], starts[q + 1]):
+            d2 = (columns[0, s] - cx) ** 2 + (columns[1, s] - cy) ** 2 + (columns[2, s] - cz) ** 2
+            if d2 < best:
+                best = d2
+                out[q] = s
+    return out
+
+
+@njit(cache=True, inline="always")
+def probe_touches(
+    c: np.ndarray,
+    probed: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float],
+    tol2: float,
+) -> bool:
+    """Whether the probe of the cube holding ``c`` (:func:`cube_probes`) lies within
+    sqrt(tol2) of it: a sufficient test of :func:`touches` at the cost of one distance. A
+    cup the bound rules out mostly sits on a surface through its cube, near the probe;
+    the full test took as long as a search (``probed``: (3, N) columns, probes, lo, dims,
+    cell)."""
+    columns, probes, lo, dims, cell = probed
+    q = cube_of(c[0], c[1], c[2], lo, dims, cell)[3]
+    if q < 0 or probes[q] < 0:
+        return False
+    j = probes[q]
+    dx = columns[0, j] - c[0]
+    dy = columns[1, j] - c[1]
+    dz = columns[2, j] - c[2]
+    return dx * dx + dy * dy + dz * dz < tol2

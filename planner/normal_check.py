@@ -226,6 +226,8 @@ class PointBins:
             reads (planner/compiled_nearest.py: a column a coordinate is what it vectorises).
         order: (N,) int64 original index of each sorted point (a stable sort).
         starts: (cubes + 1,) int64 where each cube's run of points begins.
+        probes: (cubes,) int64 each cube's point nearest its centre, -1 for none
+            (planner/compiled_nearest.py ``cube_probes``).
         lo: (3,) metres, the origin of cube (0, 0, 0). dims: (3,) cubes per axis.
         cell: metres, the cubes' edge.
     """
@@ -234,6 +236,7 @@ class PointBins:
     columns: np.ndarray
     order: np.ndarray
     starts: np.ndarray
+    probes: np.ndarray
     lo: np.ndarray
     dims: np.ndarray
     cell: float
@@ -246,8 +249,12 @@ def _bin(points: np.ndarray, cell: float) -> PointBins | None:
     lo, dims = grid
     key = cube_keys(points, lo, dims, cell)
     order, starts = bucket_order(key, int(np.prod(dims)))
+    from planner.compiled_nearest import cube_probes
+
     rows = take_rows(np.ascontiguousarray(points, dtype=np.float64), order)
-    return PointBins(rows, np.ascontiguousarray(rows.T), order, starts, lo, dims, cell)
+    columns = np.ascontiguousarray(rows.T)
+    probes = cube_probes(columns, starts, lo, dims, cell)
+    return PointBins(rows, columns, order, starts, probes, lo, dims, cell)
 
 
 def bin_points(points: np.ndarray, contact_tol: float) -> PointBins | None:
@@ -319,6 +326,7 @@ def check_normals_binned(
             normals,
             bins.order,
             bins.starts,
+            bins.probes,
             bins.lo,
             bins.dims,
             bins.cell,
