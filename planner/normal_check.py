@@ -210,10 +210,14 @@ PARALLEL_MIN_CANDIDATES = 2048
 slices one thread checks them all (a slice is about a millisecond of work; a thread's hand-off
 costs what some 50 candidates do). The real scene's 16k two-cup candidates: 7.3 -> 4.7 ms."""
 
-DENSE_CUBE_POINTS = 80
+DENSE_CUBE_POINTS = 1000
 """Points a point lies with, on average, in its cube of contact_tol, beyond which the compiled
-check bins in cubes of half that (measured: 20 % faster on a bin seen from 0.55 m, 25 %
-slower on the real scene, where the average is 48)."""
+check bins in cubes of half that. Since the scan is vectorised (planner/compiled_nearest.py) a
+point scanned costs less than a cube visited, and the cubes of contact_tol are faster on every
+bin measured: seen from 0.55 m (137 points a point) 76 against 118 ms for two cups, 169
+against 275 for four; from 0.4 m (460) 54 against 65 ms. From 0.3 m (2,070) half cubes were
+10 % faster (4.9 against 5.4 ms). One thread, captured inputs. The threshold was 80 before the
+scan was vectorised."""
 
 
 @dataclass(frozen=True)
@@ -259,14 +263,14 @@ def _bin(points: np.ndarray, cell: float) -> PointBins | None:
 
 def bin_points(points: np.ndarray, contact_tol: float) -> PointBins | None:
     """(N, 3) points binned in cubes of ``contact_tol`` (the nearest point within it lies in
-    the cubes around the centre's), or of half that for a dense cloud; None when they spread
+    the cubes around the centre's), or of half that for a very dense cloud; None when they spread
     over more than :data:`planner.cube_grid.MAX_CUBES` cubes (use :func:`check_normals`)."""
     bins = _bin(points, contact_tol)
     if bins is None:
         return None
     counts = np.diff(bins.starts)
-    # A dense cloud (a camera close to the bin) puts over a hundred points in a cube of
-    # contact_tol: halve the cubes there, the search then scans a quarter of the points.
+    # A very dense cloud (a camera a hand's width from the items) puts thousands of points in
+    # a cube of contact_tol: halve the cubes there, the search then scans a quarter of them.
     if (counts * counts).sum() > DENSE_CUBE_POINTS * max(len(points), 1):
         finer = _bin(points, contact_tol / 2)
         if finer is not None:
