@@ -5,7 +5,9 @@ cubes (``PointBins``): the centre's own cube first, then only the cubes nearer t
 point so far. A candidate stops at its first failing cup, and a cup that the bound
 (planner/normal_bound.py) rules out fails without the search. The answers are the same,
 element for element, as those of the KD-tree check (``check_normals``), which the tests
-compare them with.
+compare them with, but for points at exactly one distance from a centre (which measured depth
+hardly ever gives): of those the search takes the lowest original index whatever the cubes,
+where scipy's tree takes any (tests/test_normal_check.py checks the rule on a lattice).
 """
 
 from __future__ import annotations
@@ -63,11 +65,13 @@ def _scan(
     best_j: int,
     buf: np.ndarray,
     bits: np.ndarray,
+    order: np.ndarray,
 ) -> tuple[float, int]:
     """Nearest of the points s0..s1 (sorted by cube; (3, N) ``columns``) to ``c`` if nearer
-    than ``best`` (squared metres); of two at one distance (which measured data never shows)
-    the lower index. ``buf`` and ``bits``: scratch for a run, a float64 array and its int64
-    view, one element longer than the longest run.
+    than ``best`` (squared metres); of two at one distance (which measured data hardly ever
+    shows) the one with the lower original index (``order``: each sorted point's), so that
+    the answer does not depend on the cubes. ``buf`` and ``bits``: scratch for a run, a
+    float64 array and its int64 view, one element longer than the longest run.
 
     The run's least distance first (vectorised), and its index only when it can beat or tie
     ``best``: most runs of the cubes around the centre's hold nothing nearer."""
@@ -76,12 +80,13 @@ def _scan(
     buf[n] = best
     if least > bits[n] or (least == bits[n] and best_j < 0):
         return best, best_j
-    # The first point at the least distance: the lowest index of a tie within the run.
+    # The first point at the least distance: within a run the sort kept the original order,
+    # so this is the lowest original index of a tie there.
     k = np.uint64(0)
     while bits[k] != least:
         k += np.uint64(1)
     rb, rj = float(buf[k]), s0 + int(np.int64(k))
-    if rb < best or (rb == best and best_j >= 0 and rj < best_j):
+    if rb < best or (rb == best and best_j >= 0 and order[rj] < order[best_j]):
         return rb, rj
     return best, best_j
 
@@ -218,24 +223,27 @@ def nearest_checks(
             g0, g1, g2, q = cube_of(c[0], c[1], c[2], lo, dims, cell)
             # The cube holding the centre first: its nearest point bounds the search at once.
             if q >= 0:
-                best, best_j = _scan(c, columns, starts[q], starts[q + 1], best, best_j, buf, bits)
-            # Only cubes within the best distance so far can hold a nearer point.
+                best, best_j = _scan(
+                    c, columns, starts[q], starts[q + 1], best, best_j, buf, bits, order
+                )
+            # Only cubes within the best distance so far can hold a nearer point, or one as
+            # near with a lower index (a cube exactly that far is searched for the tie).
             x0, x1, y0, y1, z0, z1 = _cubes_within(c, np.sqrt(best), lo, dims, cell)
             for x in range(x0, x1):
                 gx = _gap(c[0], lo[0] + x * cell, cell)
                 for y in range(y0, y1):
                     gy = _gap(c[1], lo[1] + y * cell, cell)
-                    if gx * gx + gy * gy >= best:
+                    if gx * gx + gy * gy > best:
                         continue
                     for z in range(z0, z1):
                         if x == g0 and y == g1 and z == g2:
                             continue
                         gz = _gap(c[2], lo[2] + z * cell, cell)
-                        if gx * gx + gy * gy + gz * gz >= best:
+                        if gx * gx + gy * gy + gz * gz > best:
                             continue
                         q = (x * dims[1] + y) * dims[2] + z
                         best, best_j = _scan(
-                            c, columns, starts[q], starts[q + 1], best, best_j, buf, bits
+                            c, columns, starts[q], starts[q + 1], best, best_j, buf, bits, order
                         )
             if best_j >= 0:
                 best_j = order[best_j]

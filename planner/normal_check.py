@@ -290,10 +290,11 @@ def check_normals_binned(
     grid_frame: tuple[np.ndarray, float] | None = None,
 ) -> CheckedCandidates:
     """:func:`check_normals` by the compiled kernel over the binned points (:func:`bin_points`),
-    the same answers (planner/compiled_nearest.py). ``rotations``: (K, 3, 3) of the
-    orientations the candidates index; ``tcp``: (C, 3) metres; ``normals``: (N, 3) in the
-    points' own order; ``bound``: the points' :func:`planner.normal_bound.normal_bound` for
-    these rotations and this rule, which spares the searches of cups that cannot pass.
+    the same answers (planner/compiled_nearest.py; of equidistant points, the lowest index).
+    ``rotations``: (K, 3, 3) of the orientations the candidates index; ``tcp``: (C, 3)
+    metres; ``normals``: (N, 3) in the points' own order; ``bound``: the points'
+    :func:`planner.normal_bound.normal_bound` for these rotations and this rule, which spares
+    the searches of cups that cannot pass.
     ``grid_frame``: the voxel grid's (3,) origin and voxel size (metres); then ``tcp`` may be
     None and the kernel makes each TCP from the candidate's cell, as ``VoxelGrid.centers``."""
     from planner.compiled_nearest import nearest_checks

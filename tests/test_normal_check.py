@@ -172,3 +172,46 @@ def test_the_compiled_check_on_a_dense_cloud_bins_finer_and_answers_the_same() -
         )
         assert 0 < ref.candidates.count < 500
         same_check(got, ref)
+
+
+def test_the_compiled_check_breaks_exact_ties_by_the_lower_point_index() -> None:
+    """Points and cup centres on a lattice of 2**-9 m, so that every squared distance is
+    exact and ties are everywhere (repeated points, centres midway between points, across
+    cubes): the vectorised scan must pick the lowest-index nearest point, as a brute force
+    with np.argmin does, and judge its normal, over runs of every length."""
+    from planner import normal_check
+    from planner.normal_check import bin_points, check_normals_binned
+
+    u = 2.0**-9
+    rng = np.random.default_rng(5)
+    lattice = rng.integers(0, 12, (60, 3)).astype(np.float64) * u
+    pts = lattice[rng.integers(0, len(lattice), 400)]  # many exact repeats
+    nrm = np.zeros((len(pts), 3))
+    nrm[:, 2] = np.where(rng.random(len(pts)) < 0.5, -1.0, 1.0)  # facing or away
+    tol = 3.5 * u  # squared: 12.25 u^2, never equal to a lattice distance
+    n_c = 3000
+    cups = np.array([[0.0, 0, 0], [2 * u, 0, 0], [0, 3 * u, u]])
+    tcp = rng.integers(-2, 14, (n_c, 3)).astype(np.float64) * u
+    cands = Candidates(np.zeros(n_c, np.int64), np.zeros((n_c, 3), np.int64),
+                       rng.integers(1, 8, n_c))  # fmt: skip
+    rots = np.eye(3)[None]
+    rule = NormalRule(tol, 15.0, 1, False)
+    centers = cup_centers(rots[cands.orientation], tcp, cups)
+    d2 = ((centers[:, :, None, :] - pts[None, None]) ** 2).sum(axis=-1)  # (C, n, N), exact
+    nearest = np.argmin(d2, axis=-1)  # the first, i.e. lowest index, of a tie
+    touching = np.take_along_axis(d2, nearest[..., None], -1)[..., 0] < tol * tol
+    good = touching & (-nrm[nearest][..., 2] >= rule.cos_tol)
+    active = ((cands.mask[:, None] >> np.arange(3)) & 1).astype(bool)
+    passed = (good | ~active).all(axis=1)
+    ties = (d2 == np.take_along_axis(d2, nearest[..., None], -1)).sum(axis=-1) > 1
+    assert (ties & touching & active).sum() > 500  # the case is exercised
+    # The answer must not depend on the cubes: those bin_points picks, half and 1.5 times.
+    for bins in (
+        bin_points(pts, tol),
+        normal_check._bin(pts, tol / 2),
+        normal_check._bin(pts, 1.5 * tol),
+    ):
+        assert bins is not None
+        got = check_normals_binned(cands, rots, tcp, cups, bins, nrm, rule)
+        assert np.array_equal(got.passed, passed)
+        assert np.array_equal(got.contact, np.where(active, nearest, -1)[passed])
