@@ -128,6 +128,7 @@ def nearest_checks(
     order: np.ndarray,
     starts: np.ndarray,
     probes: np.ndarray,
+    longest_run: int,
     lo: np.ndarray,
     dims: np.ndarray,
     cell: float,
@@ -145,7 +146,8 @@ def nearest_checks(
     ``rotations``: (K, 3, 3); ``cup_positions``: (n, 3). ``columns`` (3, N) are the x, y and z
     of the affordable points sorted by cube (cubes of ``cell`` metres from ``lo`` over
     ``dims``), ``order`` their original indices and ``starts`` (cubes + 1,) where each cube's
-    run begins, ``probes`` (cubes,) each cube's point nearest its centre (:func:`cube_probes`);
+    run begins, ``probes`` (cubes,) each cube's point nearest its centre (:func:`cube_probes`),
+    ``longest_run`` the most points a cube holds;
     ``normals`` (N, 3) are in the original order. The nearest point within
     ``contact_tol`` (strictly, as scipy's KD-tree) must have a normal with
     -n . approach >= ``cos_tol``. ``bound``: the
@@ -184,10 +186,9 @@ def nearest_checks(
     ruled_out = 0
     c = np.empty(3)
     # Scratch for the scans: a run's squared distances, and one more slot for the best.
-    buf = np.empty(_longest_run(starts) + 1)
+    buf = np.empty(longest_run + 1)
     bits = buf.view(np.int64)
-    binned = (columns, starts, lo, dims, cell)
-    probed = (columns, probes, lo, dims, cell)
+    binned = (columns, starts, probes, lo, dims, cell)
     for r in range(n_c):
         o = orientation[r]
         a0, a1, a2 = rotations[o, 0, 2], rotations[o, 1, 2], rotations[o, 2, 2]
@@ -213,7 +214,7 @@ def nearest_checks(
                 # Fails either way; the search would only have said why.
                 ruled_out += 1
                 failed[r, i] = True
-                if not (probe_touches(c, probed, tol2) or touches(c, binned, tol2, buf, bits)):
+                if not touches(c, binned, tol2, buf, bits):
                     no_contact[r] = True
                 if relax and n_ok + (n_active - seen) >= min_cups:
                     continue
@@ -272,31 +273,32 @@ def nearest_checks(
 
 
 @njit(cache=True)
-def _longest_run(starts: np.ndarray) -> int:
-    """The most points any cube holds, from its (cubes + 1,) run starts."""
-    most = 0
-    for q in range(starts.size - 1):
-        most = max(most, starts[q + 1] - starts[q])
-    return most
-
-
-@njit(cache=True)
 def touches(
     c: np.ndarray,
-    binned: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float],
+    binned: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float],
     tol2: float,
     buf: np.ndarray,
     bits: np.ndarray,
 ) -> bool:
     """Whether any of the ``binned`` points (planner/normal_check.py ``PointBins``: (3, N)
-    columns, starts, lo, dims, cell) lies within sqrt(tol2) metres of ``c`` (strictly, as the
-    nearest-point search): the own cube first, then the cubes the ball reaches, and the first
-    run with a point within it ends it. ``buf``, ``bits``: the scans' scratch (``_scan``)."""
-    columns, starts, lo, dims, cell = binned
+    columns, starts, probes, lo, dims, cell) lies within sqrt(tol2) metres of ``c`` (strictly,
+    as the nearest-point search): the probe of the own cube first (:func:`cube_probes`, one
+    distance: a cup the bound rules out mostly sits on a surface through its cube, near the
+    probe, and the scans took as long as a search), then the own cube, then the cubes the ball
+    reaches, and the first run with a point within it ends it. ``buf``, ``bits``: the scans'
+    scratch (``_scan``)."""
+    columns, starts, probes, lo, dims, cell = binned
     buf[0] = tol2
     limit = bits[0]
     g0, g1, g2, q = cube_of(c[0], c[1], c[2], lo, dims, cell)
     if q >= 0:
+        j = probes[q]
+        if j >= 0:
+            dx = columns[0, j] - c[0]
+            dy = columns[1, j] - c[1]
+            dz = columns[2, j] - c[2]
+            if dx * dx + dy * dy + dz * dz < tol2:
+                return True
         # Cubes of half contact_tol (a dense cloud): any point in the own cube is within
         # its diagonal, 0.87 contact_tol.
         if starts[q + 1] > starts[q] and 3.0 * cell * cell < 0.99 * tol2:
@@ -345,25 +347,3 @@ def cube_probes(
                 best = d2
                 out[q] = s
     return out
-
-
-@njit(cache=True, inline="always")
-def probe_touches(
-    c: np.ndarray,
-    probed: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float],
-    tol2: float,
-) -> bool:
-    """Whether the probe of the cube holding ``c`` (:func:`cube_probes`) lies within
-    sqrt(tol2) of it: a sufficient test of :func:`touches` at the cost of one distance. A
-    cup the bound rules out mostly sits on a surface through its cube, near the probe;
-    the full test took as long as a search (``probed``: (3, N) columns, probes, lo, dims,
-    cell)."""
-    columns, probes, lo, dims, cell = probed
-    q = cube_of(c[0], c[1], c[2], lo, dims, cell)[3]
-    if q < 0 or probes[q] < 0:
-        return False
-    j = probes[q]
-    dx = columns[0, j] - c[0]
-    dy = columns[1, j] - c[1]
-    dz = columns[2, j] - c[2]
-    return dx * dx + dy * dy + dz * dz < tol2

@@ -232,6 +232,7 @@ class PointBins:
         starts: (cubes + 1,) int64 where each cube's run of points begins.
         probes: (cubes,) int64 each cube's point nearest its centre, -1 for none
             (planner/compiled_nearest.py ``cube_probes``).
+        longest_run: the most points a cube holds (the size of the scans' scratch).
         lo: (3,) metres, the origin of cube (0, 0, 0). dims: (3,) cubes per axis.
         cell: metres, the cubes' edge.
     """
@@ -241,6 +242,7 @@ class PointBins:
     order: np.ndarray
     starts: np.ndarray
     probes: np.ndarray
+    longest_run: int
     lo: np.ndarray
     dims: np.ndarray
     cell: float
@@ -258,7 +260,8 @@ def _bin(points: np.ndarray, cell: float) -> PointBins | None:
     rows = take_rows(np.ascontiguousarray(points, dtype=np.float64), order)
     columns = np.ascontiguousarray(rows.T)
     probes = cube_probes(columns, starts, lo, dims, cell)
-    return PointBins(rows, columns, order, starts, probes, lo, dims, cell)
+    longest = int(np.diff(starts).max(initial=0))
+    return PointBins(rows, columns, order, starts, probes, longest, lo, dims, cell)
 
 
 def bin_points(points: np.ndarray, contact_tol: float) -> PointBins | None:
@@ -332,6 +335,7 @@ def check_normals_binned(
             bins.order,
             bins.starts,
             bins.probes,
+            bins.longest_run,
             bins.lo,
             bins.dims,
             bins.cell,
