@@ -12,6 +12,7 @@ test:
 	.venv/bin/ruff check .
 	.venv/bin/ruff format --check .
 	.venv/bin/mypy
+	NO_MKDOCS_2_WARNING=1 .venv/bin/mkdocs build --strict -q
 	.venv/bin/python -m pytest -q
 
 bench: setup
