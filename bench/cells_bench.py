@@ -21,6 +21,7 @@ import tempfile
 import threading
 import time
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -45,6 +46,7 @@ def main() -> int:
     from planner import Gripper, PlannerConfig, plan
     from planner.cli import resolve_scene
     from robot_bridge.cell_config import CellConfig
+    from robot_bridge.cell_credentials import CellCredentials
     from robot_bridge.frames import decode_frame, encode_frame, frame_from_scene, scene_from_frame
     from robot_bridge.planner_service import PlannerClient
     from robot_bridge.sim import SimCell
@@ -53,12 +55,18 @@ def main() -> int:
     a = f"tcp/127.0.0.1:{free_loopback_port()}"
     b = f"tcp/127.0.0.1:{free_loopback_port()}"
     base = CellConfig.load()
+    names = [f"cell{k + 1}" for k in range(args.cells)]
+    # One credentials folder (the base config's) for every cell: the routers' ACL names them all.
+    CellCredentials(Path(base.zenoh.credentials_dir)).init(names)
     router_a = open_session(base.with_zenoh(router_endpoint=a).zenoh, "router")
+    # Router b logs in to a as the router identity; a is known to b by its Zenoh id.
     router_b = open_session(
-        base.with_zenoh(router_endpoint=b).zenoh, "router", {"connect/endpoints": [a]}
+        base.with_zenoh(router_endpoint=b).zenoh,
+        "router",
+        {"connect/endpoints": [a]},
+        trusted_routers=[str(router_a.zid())],
     )
     scene = resolve_scene(args.scene)
-    names = [f"cell{k + 1}" for k in range(args.cells)]
     cells = [
         SimCell(
             replace(base.with_zenoh(router_endpoint=a), name=n),
@@ -74,7 +82,7 @@ def main() -> int:
         cmd = [sys.executable, "-m", "console.cli", "planner", "worker", "--name", f"w{w + 1}"]
         cmd += ["--cells", ",".join(names), "--endpoint", b]
         workers.append(subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL))
-    session = open_session(base.with_zenoh(router_endpoint=a).zenoh, "client")
+    session = open_session(base.with_zenoh(router_endpoint=a).zenoh, "client", identity="console")
     try:
         client = PlannerClient(session, names[0])
         deadline = time.monotonic() + 60
@@ -110,19 +118,23 @@ def main() -> int:
             r = client.plan(gripper=args.gripper, frame_id="latest", timeout=10.0)
             over_id.append((time.perf_counter() - t0) * 1000 - float(r.get("plan_ms", 0.0)))
         blob = b"x" * reply_size
-        # The echo answers behind the second router, where the workers are: the same two hops.
-        echo_session = open_session(base.with_zenoh(router_endpoint=b).zenoh, "client")
+        # The echo answers behind the second router, where the workers are: the same two hops;
+        # as a worker would (the planner identity, below planner/plan: the ACL allows no other).
+        echo_key = f"multicup/{names[0]}/planner/plan/echo"
+        echo_session = open_session(
+            base.with_zenoh(router_endpoint=b).zenoh, "client", identity="planner"
+        )
         eq = echo_session.declare_queryable(
-            "bench/echo", lambda q: q.reply(q.key_expr, blob), complete=True
+            echo_key, lambda q: q.reply(q.key_expr, blob), complete=True
         )
         time.sleep(0.5)  # the queryable's declaration reaches the first router
         echo_frame = []
         for _ in range(20):
             t0 = time.perf_counter()
-            list(session.get("bench/echo", payload=raw[:2000], timeout=5.0))
+            list(session.get(echo_key, payload=raw[:2000], timeout=5.0))
             echo.append((time.perf_counter() - t0) * 1000)
             t0 = time.perf_counter()
-            list(session.get("bench/echo", payload=raw[:2000], attachment=raw, timeout=5.0))
+            list(session.get(echo_key, payload=raw[:2000], attachment=raw, timeout=5.0))
             echo_frame.append((time.perf_counter() - t0) * 1000)
         eq.undeclare()
         echo_session.close()
@@ -147,7 +159,7 @@ def main() -> int:
         flight_lock = threading.Lock()
 
         def cell_loop(name: str) -> None:
-            s = open_session(base.with_zenoh(router_endpoint=a).zenoh, "client")
+            s = open_session(base.with_zenoh(router_endpoint=a).zenoh, "client", identity="console")
             newest: dict[str, Any] = {}
             s.declare_subscriber(
                 f"multicup/{name}/camera/info",

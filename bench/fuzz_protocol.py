@@ -253,7 +253,9 @@ class Cell:
         self.sim.valve.settle_s = 0.0
         executions.wrap(self.sim.arm.server)
         executions.wrap(self.sim.valve.server)
-        self.session = open_session(cell.zenoh, "client")
+        # The bridge's identity, holding its token: the controllers take commands only so.
+        self.session = open_session(cell.zenoh, "client", identity="bridge")
+        self.token = self.session.liveliness().declare_token(self.keys.alive("bridge"))
         wait_alive(self.session, self.keys, timeout_s=10.0)
 
     def key(self, target: str) -> str:

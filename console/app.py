@@ -108,11 +108,18 @@ class ConsoleApp(ConsoleNames, SessionListener):
                 self.sim = SimCell(cell, scene)
         self.audit = AuditLog(audit_path or default_audit_path())
         self.bridge = Bridge(cell, self.audit)
+        # The console's own reads (frames for the live view, plans from the planner service)
+        # go over its own identity: the bridge's commands the cell and reads no frames.
+        self.zenoh_session: Any = None
+        if planner == "zenoh" or live:
+            from robot_bridge.zenoh_session import open_session
+
+            self.zenoh_session = open_session(cell.zenoh, "client", identity="console")
         plans: Planner = plan_in_process
         if planner == "zenoh":
             from console.service_planner import ServicePlanner
 
-            plans = ServicePlanner(self.bridge.session, cell.name)
+            plans = ServicePlanner(self.zenoh_session, cell.name)
         self.planner = planner
         self.session = OperatorSession(
             cell,
@@ -150,7 +157,7 @@ class ConsoleApp(ConsoleNames, SessionListener):
             from console.live import FrameFeed
 
             self.session.live = True
-            self.feed = FrameFeed(self.bridge.session, cell.name, self.session.set_frame)
+            self.feed = FrameFeed(self.zenoh_session, cell.name, self.session.set_frame)
         else:
             self.session.start()
 
@@ -375,6 +382,8 @@ class ConsoleApp(ConsoleNames, SessionListener):
         if self.feed is not None:
             self.feed.close()
         self.session.close()
+        if self.zenoh_session is not None:
+            self.zenoh_session.close()
         self.bridge.close()
         if self.sim is not None:
             self.sim.close()

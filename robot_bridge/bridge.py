@@ -8,11 +8,13 @@ part stays on (the part is held until an operator places or releases it, recorde
 cups go off, and the report says why and where the arm stopped. Nothing is retried blindly and
 no command id is sent twice.
 
-The bridge holds the liveliness token ``multicup/<cell>/alive/bridge``; controllers watch it and
-stop on their own when it disappears (a dead-man for the bridge process). On start, a bridge
-that finds a cycle in the audit log with a start and no end (its process died) brings the cell
-to the safe state, records the recovery, and refuses new cycles until an operator acknowledges
-it (:mod:`robot_bridge.recovery`, :meth:`Bridge.acknowledge_recovery`).
+The bridge connects as the ``bridge`` identity, the only one the cell's router lets command the
+controllers or release an e-stop (:mod:`robot_bridge.cell_acl`). It holds the liveliness token
+``multicup/<cell>/alive/bridge``; controllers take no motion without it and stop on their own
+when it disappears (a dead-man for the bridge process). On start, a bridge that finds a cycle in
+the audit log with a start and no end (its process died) brings the cell to the safe state,
+records the recovery, and refuses new cycles until an operator acknowledges it
+(:mod:`robot_bridge.recovery`, :meth:`Bridge.acknowledge_recovery`).
 
 The parts live in their own modules: approval rows (:mod:`robot_bridge.approval_records`),
 one command and its ack (:mod:`robot_bridge.command_query`), what it hears from the cell
@@ -36,6 +38,7 @@ from robot_bridge.cell_config import CellConfig
 from robot_bridge.cell_inputs import CellInputs
 from robot_bridge.command_query import ask
 from robot_bridge.errors import BridgeError
+from robot_bridge.estop import estop_publisher
 from robot_bridge.keys import Keys
 from robot_bridge.messages import Ack, EStop, Message, new_id
 from robot_bridge.pick_sequence import CycleReport, Sequence, StepReport, hold_steps, pick_steps
@@ -69,9 +72,10 @@ class Bridge(CellInputs):
         self.last_reach: Reach | None = None
         self.recovery: Recovery | None = None
         self._cycle_lock = threading.Lock()
-        self.session = open_session(cell.zenoh, "client")
+        self.session = open_session(cell.zenoh, "client", identity="bridge")
         self._subs = self._subscribe(self.session)
-        self.estop_pub = self.session.declare_publisher(self.keys.estop)
+        self.estop_pub = estop_publisher(self.session, self.keys.estop)
+        self.release_pub = estop_publisher(self.session, self.keys.estop_release)
         # The dead-man the controllers watch: gone when this process dies or closes.
         self.token = self.session.liveliness().declare_token(self.keys.alive("bridge"))
         if recover:
@@ -96,9 +100,11 @@ class Bridge(CellInputs):
         self.audit.append("estop", msg.to_dict(), session=source)
 
     def release_estop(self, source: str = "console") -> None:
+        """Release the e-stop: published on the release key, which only the bridge may use
+        (:mod:`robot_bridge.estop`), and recorded."""
         msg = EStop(False, source, "released")
         self.audit.append("estop", msg.to_dict(), session=source)
-        self.estop_pub.put(msg.to_json())
+        self.release_pub.put(msg.to_json())
         self.estopped = False
 
     def approve(

@@ -61,13 +61,16 @@ class Wall:
 
 @dataclass(frozen=True)
 class ZenohSettings:
-    """How to reach the cell's Zenoh network (see static/cells/default.toml)."""
+    """How to reach the cell's Zenoh network (see static/cells/default.toml).
+
+    ``credentials_dir``: the cell's credentials folder (:mod:`robot_bridge.cell_credentials`);
+    :meth:`CellConfig.from_dict` makes it absolute, by default
+    ``$MULTICUP_STATE_DIR/cells/<cell name>``.
+    """
 
     router_endpoint: str = "tcp/127.0.0.1:7447"
     lease_ms: int = 1500
-    user: str = ""
-    password: str = ""
-    credentials_file: str = ""
+    credentials_dir: str = ""
     tls_root_ca: str = ""
     tls_certificate: str = ""
     tls_private_key: str = ""
@@ -181,7 +184,15 @@ class CellConfig:
                     vec_of(wd, "w", "size", source),
                 )
             )
-        z = d.get("zenoh", {})
+        z = dict(d.get("zenoh", {}))
+        for old in ("user", "password", "credentials_file"):
+            if z.pop(old, ""):
+                raise CellConfigError(
+                    f"{source} zenoh.{old}: no longer read, expected it unset; every component "
+                    "has its own identity now, its secret in credentials_dir (`multicup cell "
+                    "init`, docs/security-cell.md)"
+                )
+        z["credentials_dir"] = str(credentials_dir(z.get("credentials_dir", ""), name, source))
         zs = ZenohSettings(
             **{k: v for k, v in z.items() if k in ZenohSettings.__dataclass_fields__}
         )
@@ -224,6 +235,23 @@ class CellConfig:
             if not getattr(cfg, attr) > 0:
                 raise CellConfigError(f"{source} {attr}: found {getattr(cfg, attr)}, expected > 0")
         return cfg
+
+
+def credentials_dir(value: Any, cell: str, source: str) -> Path:
+    """``[zenoh] credentials_dir`` made absolute: relative to the config file's folder, or by
+    default ``$MULTICUP_STATE_DIR/cells/<cell>``."""
+    from robot_bridge.cell_credentials import default_credentials_dir
+
+    if not isinstance(value, str):
+        raise CellConfigError(
+            f"{source} zenoh.credentials_dir: found {value!r}, expected a folder path"
+        )
+    if not value:
+        return default_credentials_dir(cell)
+    p = Path(value).expanduser()
+    if not p.is_absolute() and Path(source).is_file():
+        p = Path(source).resolve().parent / p
+    return p.absolute()
 
 
 def vec_of(d: dict[str, Any], table: str, key: str, source: str) -> np.ndarray:

@@ -1,5 +1,6 @@
 """What the bridge hears from the cell, kept current by Zenoh subscriptions: the controllers'
-liveliness, the arm and valve states, e-stops and the camera's newest frame id; the abort flag
+liveliness, the arm and valve states, e-stops (a release only from the release key,
+:mod:`robot_bridge.estop`) and the camera's newest frame id; the abort flag
 that a lost controller or an e-stop raises for the running sequence; and the cups that hold a
 part (:mod:`robot_bridge.held_cups`). Every change goes to the bridge's ``listeners``.
 
@@ -16,6 +17,7 @@ from typing import Any
 
 from robot_bridge.audit import AuditLog
 from robot_bridge.errors import MessageError
+from robot_bridge.estop import obeyed
 from robot_bridge.held_cups import HeldCups
 from robot_bridge.keys import Keys
 from robot_bridge.messages import ArmState, EStop, ValveState, _load, decode_sample
@@ -52,6 +54,7 @@ class CellInputs:
             session.declare_subscriber(self.keys.arm_state, self._on_arm),
             session.declare_subscriber(self.keys.valve_state, self._on_valve),
             session.declare_subscriber(self.keys.estop, self._on_estop),
+            session.declare_subscriber(self.keys.estop_release, self._on_estop),
             session.declare_subscriber(self.keys.camera_info, self._on_frame_info),
         ]
 
@@ -92,7 +95,7 @@ class CellInputs:
 
     def _on_estop(self, sample: Any) -> None:
         e = decode_sample(sample, EStop)
-        if e is None:
+        if e is None or not obeyed(self.keys, sample.key_expr, e):
             return
         self.estopped = e.active
         self.estop_reason = e.reason

@@ -1,4 +1,5 @@
-"""``multicup sim-cell`` and ``multicup audit`` commands."""
+"""``multicup sim-cell``, ``multicup cell``, ``multicup planner`` and ``multicup audit``
+commands."""
 
 from __future__ import annotations
 
@@ -126,6 +127,21 @@ def _cmd_planner(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_cell(args: argparse.Namespace) -> int:
+    """``multicup cell init``: write the cell's credentials and its router's ACL."""
+    from robot_bridge.cell_config import CellConfig
+    from robot_bridge.cell_credentials import CellCredentials
+
+    cell = CellConfig.load(args.cell)
+    root = Path(args.dir).expanduser().absolute() if args.dir else Path(cell.zenoh.credentials_dir)
+    names = [c for c in (args.cells or "").split(",") if c] or [cell.name]
+    report = CellCredentials(root).init(names, force=args.force)
+    print(report.line())
+    if args.dir and root != Path(cell.zenoh.credentials_dir):
+        print(f"set [zenoh] credentials_dir = {str(root)!r} in the cell config to use them")
+    return 0
+
+
 def _cmd_audit(args: argparse.Namespace) -> int:
     path = Path(args.db) if args.db else default_audit_path()
     if not path.is_file():
@@ -212,6 +228,23 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     pl.add_argument("--endpoint", help="router endpoint, e.g. tcp/127.0.0.1:7447")
     pl.add_argument("--cells", help="worker: serve these cells (comma-separated) instead")
     pl.set_defaults(func=_cmd_planner)
+    c = sub.add_parser("cell", help="the cell's Zenoh identities and access control")
+    c.add_argument("action", choices=["init"], help="init: write what is missing")
+    c.add_argument("--cell", default="default", help="cell TOML (name in static/cells or path)")
+    c.add_argument(
+        "--dir",
+        help="credentials folder (default: the config's credentials_dir, by default "
+        "$MULTICUP_STATE_DIR/cells/<cell name>)",
+    )
+    c.add_argument(
+        "--force", action="store_true", help="new passwords for every identity, and a new ACL"
+    )
+    c.add_argument(
+        "--cells",
+        help="the router's ACL covers these cell names (comma-separated; default: "
+        "the config's), for several cells on one router",
+    )
+    c.set_defaults(func=_cmd_cell)
     a = sub.add_parser("audit", help="list or replay the audit log")
     a.add_argument("action", choices=["list", "replay"])
     a.add_argument("--db", help="audit database (default: $MULTICUP_STATE_DIR/audit.db)")

@@ -31,7 +31,13 @@ class Keys:
     valve_cmd = _Key("valve/cmd")
     arm_state = _Key("arm/state")
     valve_state = _Key("valve/state")
-    estop = _Key("estop")
+    estop = _Key(
+        "estop",
+        "E-stop trigger, any identity (a release here is ignored: :mod:`robot_bridge.estop`).",
+    )
+    estop_release = _Key(
+        "estop/release", "E-stop release, the bridge only (:mod:`robot_bridge.estop`)."
+    )
     camera_depth = _Key("camera/depth", "Depth frames, binary (:mod:`robot_bridge.frames`).")
     camera_info = _Key(
         "camera/info", "The newest frame's id and time, JSON (small, for who needs no pixels)."

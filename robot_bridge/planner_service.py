@@ -64,8 +64,9 @@ CONFIGS_KEPT = 32
 
 
 class PlannerWorker:
-    """One planner worker: a Zenoh client that keeps the newest frames of its cells and answers
-    their plan requests, one at a time, in its own thread.
+    """One planner worker: a Zenoh client (the ``planner`` identity, the only one the router
+    lets serve plan requests) that keeps the newest frames of its cells and answers their plan
+    requests, one at a time, in its own thread.
 
     ``cells``: the cell names it serves (default: ``cell.name``); one worker may serve several
     cells that share a router. Workers that serve the same cells share one request record.
@@ -96,7 +97,7 @@ class PlannerWorker:
         self._configs: dict[str, Any] = {}
         self._queue: queue.Queue[Any] = queue.Queue()
         self._closed = threading.Event()
-        self.session = open_session(cell.zenoh, "client")
+        self.session = open_session(cell.zenoh, "client", identity="planner")
         self._handles: list[Any] = []
         for c in self.cells:
             k = Keys(c)

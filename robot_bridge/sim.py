@@ -4,6 +4,7 @@ over a real Zenoh session, and optionally a camera: the embedded default of mult
 
 from __future__ import annotations
 
+import sys
 import threading
 from collections.abc import Callable
 from typing import Any
@@ -17,9 +18,17 @@ from robot_bridge.reachability import Reachability
 from robot_bridge.sim_arm import SimArm
 from robot_bridge.sim_controller import STATE_HZ_IDLE, STATE_HZ_MOVING
 from robot_bridge.sim_valve import SimValve
-from robot_bridge.zenoh_session import open_session
+from robot_bridge.zenoh_session import credentials, open_session
 
-__all__ = ["STATE_HZ_IDLE", "STATE_HZ_MOVING", "SimArm", "SimCell", "SimValve", "bin_rerender"]
+__all__ = [
+    "STATE_HZ_IDLE",
+    "STATE_HZ_MOVING",
+    "SimArm",
+    "SimCell",
+    "SimValve",
+    "bin_rerender",
+    "ensure_credentials",
+]
 
 
 def bin_rerender(
@@ -47,6 +56,38 @@ def bin_rerender(
     return rerender
 
 
+def ensure_credentials(cell: CellConfig) -> None:
+    """Make the cell's credentials if any are missing, or its router's ACL if it is for other
+    cells (as ``multicup cell init`` would), saying so on stderr, so that a first ``make run``
+    needs no step before it."""
+    creds = credentials(cell.zenoh)
+    if not creds.complete() or cell.name not in creds.cells():
+        report = creds.init([cell.name])
+        if report.created:  # else another process made them first
+            print(f"multicup: made the Zenoh credentials: {report.line()}", file=sys.stderr)
+
+
+def warn_of_peers(router: Any) -> Any:
+    """Say on stderr when a peer-mode session connects to ``router`` (it cannot be refused
+    there: Zenoh's access control has no subject for a mode). Its identity's rights still bound
+    it, but the router does not route between peers, so such a controller or bridge seems
+    dead to the others; it must connect as a client. Returns the listener (keep it)."""
+    import zenoh
+
+    def on_event(event: Any) -> None:
+        t = event.transport
+        if event.kind == zenoh.SampleKind.PUT and t.whatami == zenoh.WhatAmI.PEER:
+            print(
+                f"multicup: a peer-mode session (zenoh id {t.zid}) connected to the cell's "
+                "router; it will not reach other peers through it: connect as a client "
+                "(docs/security-cell.md)",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    return router.info.declare_transport_events_listener(on_event, history=False)
+
+
 class SimCell:
     """A Zenoh router plus the simulated arm and valve controllers (each its own session) and,
     with ``camera_hz`` > 0, a camera publishing depth frames of the bin as it is.
@@ -68,7 +109,12 @@ class SimCell:
     ) -> None:
         self.cell = cell
         # router=False: join a router that already runs (several cells on one router).
-        self.router = open_session(cell.zenoh, "router") if router else None
+        self.router = None
+        self._peer_watch: Any = None
+        if router:
+            ensure_credentials(cell)
+            self.router = open_session(cell.zenoh, "router")
+            self._peer_watch = warn_of_peers(self.router)
         self.reach = Reachability(cell)
         # The valve model does FK in its own thread: give it its own Pinocchio data.
         self.arm = SimArm(cell, self.reach, arm_faults)
@@ -81,7 +127,7 @@ class SimCell:
         if camera_hz > 0:
             from robot_bridge.camera import CameraPublisher
 
-            self._camera_session = open_session(cell.zenoh, "client")
+            self._camera_session = open_session(cell.zenoh, "client", identity="camera")
             self.camera = CameraPublisher(
                 self._camera_session, cell.name, lambda: self.valve.scene, camera_hz
             )

@@ -18,7 +18,8 @@ from robot_bridge.sim_controller import STATE_HZ_IDLE, STATE_HZ_MOVING, SimContr
 
 class SimArm(SimController):
     """Interpolates joint motion in time (smooth cosine profile), publishes its state, stops at
-    once on a stop command or an e-stop, and refuses targets outside its joint limits."""
+    once on a stop command or an e-stop, and refuses targets outside its joint limits and any
+    motion while no bridge token is alive (a stop is always taken)."""
 
     def __init__(self, cell: CellConfig, reach: Reachability, faults: Faults | None = None) -> None:
         super().__init__(cell, reach, faults)
@@ -58,6 +59,9 @@ class SimArm(SimController):
         return None
 
     def _execute(self, cmd: ArmCommand) -> Ack:
+        refused = self.refused_without_bridge(cmd.id, "motion", self.state_dict())
+        if refused is not None:
+            return refused
         target = np.asarray(cmd.q, dtype=np.float64)
         bad = self.reach.limits_reason(target)
         if bad:

@@ -1,7 +1,12 @@
 """What both simulated controllers share (:mod:`robot_bridge.sim_arm`,
-:mod:`robot_bridge.sim_valve`): their own client session, a state publisher, the e-stop
-subscription, the command server, the liveliness token, the bridge's dead-man and a publishing
-loop."""
+:mod:`robot_bridge.sim_valve`): their own client session (as their own identity), a state
+publisher, the e-stop subscriptions (trigger and release, :mod:`robot_bridge.estop`), the
+command server, the liveliness token, the bridge's dead-man, the bridge-token rule and a
+publishing loop.
+
+The bridge-token rule: a controller takes motion (the arm) or switches a cup on (the valves)
+only while a bridge's liveliness token ``multicup/<cell>/alive/bridge`` is alive, so that
+nothing moves unless a bridge, which watches the cycle and holds the dead-man, is there."""
 
 from __future__ import annotations
 
@@ -49,41 +54,87 @@ class SimController:
         :class:`CommandServer` given ``server_options``), publish, subscribe, hold the token."""
         cell = self.cell
         self._closed = threading.Event()
-        self.session = open_session(cell.zenoh, "client")
+        self.session = open_session(cell.zenoh, "client", identity=self.who)
         self.pub = self.session.declare_publisher(self.state_key)
+        # Releases heard on the trigger key, ignored (only the bridge may release).
+        self.ignored_releases = 0
         self.subs = [
             self.session.declare_subscriber(k, cb)
             for k, cb in {
-                Keys(cell.name).estop: self.decoded(EStop, self._on_estop),
+                self.keys.estop: self.decoded(EStop, self._on_estop_trigger),
+                self.keys.estop_release: self.decoded(EStop, self._on_estop),
                 **(extra_subscriptions or {}),
             }.items()
         ]
+        # The bridge is tracked before commands are served: none is taken without it.
+        self._track_bridge()
         self.server = CommandServer(
             self.session, cmd_key, kind, execute, self.faults, **server_options
         )
-        self.token = self.session.liveliness().declare_token(Keys(cell.name).alive(self.who))
-        # The bridge's dead-man: when its token goes (its process died or closed), act alone.
-        self.bridge_seen = False
-        self.bridge_lost_events: list[float] = []
-        self.subs.append(
-            self.session.liveliness().declare_subscriber(
-                Keys(cell.name).alive("bridge"), self._on_bridge_alive, history=True
-            )
-        )
+        self.token = self.session.liveliness().declare_token(self.keys.alive(self.who))
         self._ticker = threading.Thread(
             target=self._publish_loop, name=f"sim {self.who}", daemon=True
         )
         self._ticker.start()
 
+    def _track_bridge(self) -> None:
+        """Follow the bridge's token: a liveliness subscriber (with the tokens already there)
+        and a liveliness query now, in case the subscriber's history is late."""
+        self.bridge_alive = False
+        self.bridge_lost_events: list[float] = []
+        self._bridge_events = 0
+        self._bridge_lock = threading.Lock()
+        self.subs.append(
+            self.session.liveliness().declare_subscriber(
+                self.keys.alive("bridge"), self._on_bridge_alive, history=True
+            )
+        )
+        self._ask_bridge()
+
+    def _ask_bridge(self, timeout_s: float = 1.0) -> bool:
+        """Ask the router whether a bridge token is alive now; a yes counts unless the
+        subscriber reported a change meanwhile (that report is newer)."""
+        with self._bridge_lock:
+            before = self._bridge_events
+        try:
+            replies = self.session.liveliness().get(self.keys.alive("bridge"), timeout=timeout_s)
+            found = any(getattr(r, "ok", None) is not None for r in replies)
+        except Exception:  # the session closed under us
+            return False
+        with self._bridge_lock:
+            if found and self._bridge_events == before:
+                self.bridge_alive = True
+            return self.bridge_alive
+
     def _on_bridge_alive(self, sample: Any) -> None:
         import zenoh
 
-        if sample.kind == zenoh.SampleKind.PUT:
-            self.bridge_seen = True
-        elif self.bridge_seen:
-            self.bridge_seen = False
+        with self._bridge_lock:
+            self._bridge_events += 1
+            was, self.bridge_alive = self.bridge_alive, sample.kind == zenoh.SampleKind.PUT
+        # The bridge's dead-man: when its token goes (its process died or closed), act alone.
+        if was and not self.bridge_alive:
             self.bridge_lost_events.append(time.time())
             self.on_bridge_lost()
+
+    def refused_without_bridge(self, cid: str | None, what: str, state: Any = None) -> Ack | None:
+        """A ``rejected`` ack for ``what`` when no bridge token is alive now (the router is
+        asked when the subscriber has not seen one: a bridge that just started), else None.
+        Called from the command worker, never from Zenoh's callback thread (it may block up
+        to 0.5 s)."""
+        if self.bridge_alive or self._ask_bridge(0.5):
+            return None
+        why = (
+            f"{what} refused: no bridge is alive (no {self.keys.alive('bridge')} liveliness "
+            "token); a controller acts only while a bridge runs the cell"
+        )
+        return Ack(cid, False, "rejected", why, state)
+
+    def _on_estop_trigger(self, e: EStop) -> None:
+        if e.active:
+            self._on_estop(e)
+        else:  # a release is obeyed on the release key only, which only the bridge may use
+            self.ignored_releases += 1
 
     def on_bridge_lost(self) -> None:
         """What this controller does alone when the bridge disappears."""

@@ -23,7 +23,8 @@ from robot_bridge.transforms import inverse
 class SimValve(SimController):
     """Per-cup valves: vacuum builds on a cup that touches an object in the scene (a cup on
     nothing stays near ambient); once sealed, the part moves with the gripper until the cup is
-    switched off. Cup positions come from the arm's published joint state."""
+    switched off. Cup positions come from the arm's published joint state. Switching a cup on
+    is refused while no bridge token is alive."""
 
     SEALED_KPA = -65.0
     OPEN_KPA = -8.0
@@ -157,6 +158,13 @@ class SimValve(SimController):
             return out
 
     def _execute(self, cmd: ValveCommand) -> Ack:
+        if "on" in cmd.cups.values():
+            # Switching off or reporting stays allowed: neither starts anything.
+            refused = self.refused_without_bridge(
+                cmd.id, "switching cups on", {"cups": self.cups_state()}
+            )
+            if refused is not None:
+                return refused
         released: list[int] = []
         with self._lock:
             for k, v in cmd.cups.items():

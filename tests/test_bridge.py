@@ -179,7 +179,7 @@ def test_estop_halts_a_cycle(cell_and_bridge) -> None:  # type: ignore[no-untype
 
 def test_duplicates_are_answered_from_the_record(cell_and_bridge) -> None:  # type: ignore[no-untyped-def]
     sim, bridge = cell_and_bridge
-    session = open_session(bridge.cell.zenoh, "client")
+    session = open_session(bridge.cell.zenoh, "client", identity="bridge")
     try:
         q = (bridge.cell.home_q + 0.1).tolist()
         cmd = ArmCommand(new_id(), "p", "s", "op", "pregrasp", q, 0.3)
@@ -212,7 +212,7 @@ def test_bad_commands_get_an_error_reply_and_nothing_moves(cell_and_bridge, payl
         q = bridge.cell.home_q.tolist()
         q[2] = 3.5
         payload = ArmCommand(new_id(), "p", "s", "op", "grasp", q, 0.5).to_json()
-    session = open_session(bridge.cell.zenoh, "client")
+    session = open_session(bridge.cell.zenoh, "client", identity="bridge")
     try:
         replies = list(session.get(bridge.keys.arm_cmd, payload=payload, timeout=3.0))
         ack = decode(replies[0].ok.payload.to_bytes(), Ack)
@@ -222,21 +222,22 @@ def test_bad_commands_get_an_error_reply_and_nothing_moves(cell_and_bridge, payl
         session.close()
 
 
-def test_peer_without_credentials_cannot_command(tmp_path: Path) -> None:
-    creds = tmp_path / "creds.txt"
-    creds.write_text("bridge:s3cret\narm:armpw\n")
-    cell = fast_cell(user="arm", password="armpw", credentials_file=str(creds))
+def test_a_bridge_without_the_right_password_cannot_connect(tmp_path: Path) -> None:
+    import shutil
+
+    cell = fast_cell()
     with SimCell(cell, SCENE) as sim:
-        good = Bridge(
-            cell.with_zenoh(user="bridge", password="s3cret"),
-            AuditLog(tmp_path / "a.db"),
-            reach=sim.reach,
-        )
+        good = Bridge(cell, AuditLog(tmp_path / "a.db"), reach=sim.reach)
         assert good.wait_ready(5.0)
+        # A copy of the credentials with another password for the bridge.
+        wrong = tmp_path / "wrong"
+        shutil.copytree(cell.zenoh.credentials_dir, wrong)
+        (wrong / "secrets" / "bridge").write_text("not-the-password\n")
         with pytest.raises(BridgeError, match="cannot connect"):
-            Bridge(cell.with_zenoh(user="", password=""), AuditLog(tmp_path / "b.db"))
-        with pytest.raises(BridgeError, match="cannot connect"):
-            Bridge(cell.with_zenoh(user="bridge", password="wrong"), AuditLog(tmp_path / "c.db"))
+            Bridge(cell.with_zenoh(credentials_dir=str(wrong)), AuditLog(tmp_path / "c.db"))
+        (wrong / "secrets" / "bridge").unlink()
+        with pytest.raises(BridgeError, match="multicup cell init"):
+            Bridge(cell.with_zenoh(credentials_dir=str(wrong)), AuditLog(tmp_path / "b.db"))
         assert pick(good).ok
         good.close()
 
@@ -249,6 +250,8 @@ def test_killed_cell_process_halts_within_the_lease(tmp_path: Path) -> None:
     try:
         assert proc.stdout is not None
         line = proc.stdout.readline()
+        if "credentials" in line:  # a fresh state dir: the cell made them first (stderr)
+            line = proc.stdout.readline()
         assert "alive" in line, line
         bridge = Bridge(cell, AuditLog(tmp_path / "audit.db"))
         assert bridge.wait_ready(10.0)

@@ -28,12 +28,15 @@ SCENE = builtin_scene("bin")
 
 
 class Client:
-    """A client session on the cell's router that sends commands and reads the replies."""
+    """A client session on the cell's router that sends commands and reads the replies: the
+    bridge's identity (the only one allowed to command) holding the bridge's token (without
+    which the controllers refuse motion)."""
 
     def __init__(self, cell: CellConfig) -> None:
         self.cell = cell
         self.keys = Keys(cell.name)
-        self.session = open_session(cell.zenoh, "client")
+        self.session = open_session(cell.zenoh, "client", identity="bridge")
+        self.token = self.session.liveliness().declare_token(self.keys.alive("bridge"))
 
     def wait_ready(self, timeout_s: float = 5.0) -> None:
         """Until both controllers' liveliness tokens are seen (their queryables are up)."""

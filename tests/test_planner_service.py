@@ -67,7 +67,7 @@ def cell_with_camera(tmp_path: Path, monkeypatch):  # type: ignore[no-untyped-de
     monkeypatch.setenv("MULTICUP_STATE_DIR", str(tmp_path))
     cell = fast_cell()
     sim = SimCell(cell, SCENE, camera_hz=5.0)
-    session = open_session(cell.zenoh, "client")
+    session = open_session(cell.zenoh, "client", identity="console")
     workers: list[PlannerWorker] = []
     yield cell, sim, session, workers
     for w in workers:
@@ -172,15 +172,18 @@ def test_a_request_that_overtakes_its_frame_waits_for_it(cell_with_camera) -> No
 
     from robot_bridge.keys import Keys
 
-    cell, _sim, session, _workers = cell_with_camera
+    cell, _sim, _session, _workers = cell_with_camera
     w, _client, first = one_worker(cell_with_camera)
+    camera = open_session(cell.zenoh, "client", identity="camera")  # only it may publish frames
+    time.sleep(0.3)  # until it has heard of the worker's subscription
     got: list[bytes | None] = []
     waiter = threading.Thread(target=lambda: got.append(w._arriving(cell.name, "late-frame")))
     waiter.start()
     time.sleep(0.1)
     raw = encode_frame(frame_from_scene(SCENE, cell.name, "late-frame"))
-    session.put(Keys(cell.name).camera_depth, raw)
+    camera.put(Keys(cell.name).camera_depth, raw)
     waiter.join(5.0)
+    camera.close()
     assert got == [raw]
     # Once the camera has moved on past the worker's last frames, the first one is gone.
     end = time.monotonic() + 10.0
