@@ -18,9 +18,11 @@ from typing import Any
 import numpy as np
 
 from console.app_names import ConsoleNames, client_id
+from console.client_guard import DEFAULT_MAX_UPLOAD_BYTES, UploadGuard, only_values
 from console.control import ControlError
 from console.explain import ranked_table, stage_table, why_no_multi
 from console.layers import Layers
+from console.markup import code_block, inert
 from console.operator_session import (
     Notice,
     OperatorSession,
@@ -29,7 +31,7 @@ from console.operator_session import (
     SessionListener,
     load_source,
 )
-from console.panels import Panels, cycle_text
+from console.panels import HITS_OF, Panels, cycle_text
 from console.worker import PLANNERS, PlanJob, Planner, plan_in_process
 from planner import MulticupError, PlannerConfig, Scene
 from planner.scenes import BUILTIN_SCENES
@@ -66,6 +68,7 @@ class ConsoleApp(ConsoleNames, SessionListener):
         camera_hz: float = 2.0,
         planner: str = "inprocess",
         affordance: str = "scene",
+        max_upload_bytes: int = DEFAULT_MAX_UPLOAD_BYTES,
     ) -> None:
         """``live``: plan the cell's camera stream (``multicup/<cell>/camera/depth``), every
         new frame at once, instead of a stored scene; with the embedded simulated cell its
@@ -73,7 +76,9 @@ class ConsoleApp(ConsoleNames, SessionListener):
         ``planner``: ``"inprocess"`` plans here; ``"zenoh"`` sends every plan to the cell's
         planner service (``multicup planner serve``), with the same screens.
         ``affordance``: the map planned on from the start (the *Affordance map* selector's
-        choices, "file" for the scene's own, or learned:FILE)."""
+        choices, "file" for the scene's own, or learned:FILE).
+        ``max_upload_bytes``: the largest upload a browser may start
+        (:class:`~console.client_guard.UploadGuard`; more is refused before it is buffered)."""
         import viser
 
         from console.session_planning import checked_affordance
@@ -137,6 +142,12 @@ class ConsoleApp(ConsoleNames, SessionListener):
         self.session.use_affordance(affordance)
         self._drawn_scene: Scene | None = None
         self.server = viser.ViserServer(host=host, port=port, label="multicup", verbose=False)
+        # Before any widget exists: a browser may set only widget values, and an upload is
+        # checked at its start (size, control) before a byte of it is buffered.
+        only_values(self.server)
+        self.upload_guard = UploadGuard(
+            self.server, self.session.check_upload, self._refuse_upload, max_upload_bytes
+        )
         self.server.scene.set_up_direction("+z")
         # Clicks on the TCP markers are wired here, with the browser's id (see _draw_plan).
         self.layers = Layers(self.server.scene, cell, on_pick=None)
@@ -191,18 +202,37 @@ class ConsoleApp(ConsoleNames, SessionListener):
         for w in p.param_widgets:
             on(w, lambda c: s.set_config(c, p.read_config(s.config)))
         p.up_scene.on_upload(lambda e: self._on_upload(e.client, p.up_scene.value))
-        for name, cb in p.cb_layers.items():
-            cb.on_update(self._layer_toggle(name, cb))
-        p.dd_hits.on_update(lambda e: self._redraw())
+        for name in p.cb_layers:
+            p.cb_layers[name].on_update(self._layer_toggle(name))
+        p.dd_hits.on_update(self._hits_changed)
 
     def _grasp_number(self, client: int) -> None:
-        want = int(self.panels.num_grasp.value) - 1
+        v = self.session.view
+        want = self.panels.grasp_number(0 if v is None else v.count)
         if want != self.session.selected_index():
             self.session.select(client, want)
 
-    def _layer_toggle(self, name: str, cb: Any) -> Callable[[Any], None]:
-        # Looking is everyone's: layer toggles need no control.
-        return lambda e: self.layers.set_visible(name, cb.value)
+    def _layer_toggle(self, name: str) -> Callable[[Any], None]:
+        # Looking is everyone's: layer toggles need no control, only a true or false.
+        def toggle(e: Any) -> None:
+            try:
+                visible = self.panels.layer_visible(name)
+            except MulticupError as exc:
+                self._notify(e.client, "Refused", str(exc))
+                self.panels.cb_layers[name].value = self.layers.visible[name]
+                return
+            self.layers.set_visible(name, visible)
+
+        return toggle
+
+    def _hits_changed(self, e: Any) -> None:
+        try:
+            self.panels.hits_of()
+        except MulticupError as exc:
+            self._notify(e.client, "Refused", str(exc))
+            self.panels.dd_hits.value = HITS_OF[0]
+            return
+        self._redraw()
 
     def _guard(self, client: Any, fn: Callable[[int], Any]) -> None:
         """Run an operator action for ``client``; a refusal or an error becomes a notification
@@ -224,6 +254,12 @@ class ConsoleApp(ConsoleNames, SessionListener):
                 c.add_notification(title, body, color=color, auto_close_seconds=8.0)
             except Exception:
                 pass
+
+    def _refuse_upload(self, client: int, message: str) -> None:
+        """The upload guard refused ``client``'s transfer: tell that browser only."""
+        c = self.server.get_clients().get(client)
+        if c is not None:
+            self._notify(c, "Upload refused", message)
 
     def _on_upload(self, client: Any, file: Any) -> None:
         name = str(getattr(file, "name", "upload"))
@@ -277,11 +313,11 @@ class ConsoleApp(ConsoleNames, SessionListener):
         self.panels.plot(result)
 
     def plan_failed(self, message: str) -> None:
-        self.panels.md_timing.content = f"planning failed: {message}"
+        self.panels.md_timing.content = f"planning failed: {inert(message)}"
 
     def plan_timed(self, view: PlanView) -> None:
         worker = getattr(view.result.artifacts, "worker", None)
-        where = "" if worker is None else f" on planner worker {worker}"
+        where = "" if worker is None else f" on planner worker {inert(worker)}"
         self._timing = (
             f"plan {view.result.total_ms:.0f} ms{where} (request to result "
             f"{view.plan_ms:.0f} ms), draw {view.draw_ms:.0f} ms"
@@ -371,8 +407,9 @@ class ConsoleApp(ConsoleNames, SessionListener):
                 if events:
                     last_seq = events[-1].seq
                     recent = self.audit.events(since=max(0, last_seq - 20))
-                    self.panels.md_audit.content = (
-                        "```\n" + "\n".join(e.line()[:150] for e in recent) + "\n```"
+                    # Rows quote whatever was recorded (reasons, names, ids): shown verbatim.
+                    self.panels.md_audit.content = code_block(
+                        (e.line() for e in recent), max_chars=150
                     )
             except Exception:
                 continue
@@ -396,7 +433,7 @@ def _planned_by(result: Any) -> str:
     if worker is None:
         return ""
     return (
-        f"\n\nPlanned by the planner service (worker {worker}); the kernel hits and the hits "
-        "the normal check dropped are not sent, so those two layers stay empty (start the "
+        f"\n\nPlanned by the planner service (worker {inert(worker)}); the kernel hits and the "
+        "hits the normal check dropped are not sent, so those two layers stay empty (start the "
         "console with `--planner inprocess` to see them)."
     )

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from console.client_guard import DEFAULT_MAX_UPLOAD_BYTES
 from console.worker import PLANNERS
 from planner.cli import build_parser, run
+from planner.errors import ConfigError
 from robot_bridge.cli import add_parsers as bridge_parsers
 
 
@@ -28,6 +31,14 @@ def add_console_parser(sub: Any) -> None:
         help="do not start the simulated cell; connect to a running one",
     )
     p.add_argument("--audit", help="audit database (default: $MULTICUP_STATE_DIR/audit.db)")
+    p.add_argument(
+        "--max-upload-mb",
+        type=float,
+        default=DEFAULT_MAX_UPLOAD_BYTES / 2**20,
+        metavar="MIB",
+        help="largest scene upload a browser may start; a larger one is refused before it is "
+        f"buffered (default {DEFAULT_MAX_UPLOAD_BYTES / 2**20:g})",
+    )
     p.add_argument(
         "--live",
         action="store_true",
@@ -57,6 +68,9 @@ def _cmd_console(args: Any) -> int:
     from console.app import ConsoleApp
     from robot_bridge.cell_config import CellConfig
 
+    if not (math.isfinite(args.max_upload_mb) and args.max_upload_mb > 0):
+        raise ConfigError(f"--max-upload-mb {args.max_upload_mb!r}: expected a size > 0")
+    max_upload = max(1, int(args.max_upload_mb * 2**20))
     cell = CellConfig.load(args.cell)
     extra = []
     for cand in (Path("../shared/data/suction_fcn_demo"), Path("shared/data/suction_fcn_demo")):
@@ -75,6 +89,7 @@ def _cmd_console(args: Any) -> int:
         camera_hz=args.camera_hz,
         planner=args.planner,
         affordance=args.affordance,
+        max_upload_bytes=max_upload,
     )
     print(
         f"multicup console on http://{args.host}:{args.port}  (scene {app.scene.name}, cell "

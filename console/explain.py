@@ -1,7 +1,15 @@
-"""Text the console shows: the stage table, the ranked list and "why no multiple-cup grasp"."""
+"""Text the console shows: the stage table, the ranked list and "why no multiple-cup grasp".
+
+A plan may come from the planner service (another process, over Zenoh): its stage names, the
+reasons counted in a stage's detail, the kind and the reason text are outside strings and go
+through :func:`console.markup.inert`; counts are formatted as numbers.
+"""
 
 from __future__ import annotations
 
+import numbers
+
+from console.markup import inert
 from planner import PlanResult
 from planner.config import PlannerConfig
 
@@ -24,12 +32,17 @@ HINTS = {
 }
 
 
+def _count(value: object) -> str:
+    """A count as ``1,234``; anything else (a malformed remote detail) as inert text."""
+    return f"{value:,}" if isinstance(value, numbers.Integral) else inert(value)
+
+
 def _removed(stage_detail: dict[str, object]) -> str:
     """The contact stages' removals as 'N reason, ...' (empty for other stages)."""
     removed = stage_detail.get("removed")
     if not isinstance(removed, dict) or not removed:
         return ""
-    return ", ".join(f"{v:,} {k}" for k, v in removed.items())
+    return ", ".join(f"{_count(v)} {inert(k)}" for k, v in removed.items())
 
 
 def stage_table(result: PlanResult) -> str:
@@ -40,13 +53,13 @@ def stage_table(result: PlanResult) -> str:
         why = _removed(d)
         if s.name == "normal check":
             why = (
-                f"{d.get('dropped_no_contact', 0):,} no contact, "
-                f"{d.get('dropped_normal', 0):,} normal off"
+                f"{_count(d.get('dropped_no_contact', 0))} no contact, "
+                f"{_count(d.get('dropped_normal', 0))} normal off"
             )
         off = d.get("cups_switched_off")
         if isinstance(off, dict) and off:
-            why += "; cups off: " + ", ".join(f"{v:,} {k}" for k, v in off.items())
-        rows.append(f"| {s.name} | {s.count_in:,} | {s.count_out:,} | {s.ms:.1f} | {why} |")
+            why += "; cups off: " + ", ".join(f"{_count(v)} {inert(k)}" for k, v in off.items())
+        rows.append(f"| {inert(s.name)} | {s.count_in:,} | {s.count_out:,} | {s.ms:.1f} | {why} |")
     rows.append(f"| **total** | | | **{result.total_ms:.1f}** | |")
     return "\n".join(rows)
 
@@ -59,24 +72,24 @@ def why_no_multi(result: PlanResult, config: PlannerConfig) -> str:
     stage = next((s for s in result.trace if s.count_out == 0 and s.name in HINTS), None)
     if stage is None and "normal check" in names:
         stage = result.stage("normal check")
-    lines = ["**No multiple-cup grasp.**", "", result.reason or "", ""]
+    lines = ["**No multiple-cup grasp.**", "", inert(result.reason or ""), ""]
     if stage is not None:
         lines.append(
-            f"Candidates ran out at **{stage.name}** "
+            f"Candidates ran out at **{inert(stage.name)}** "
             f"({stage.count_in:,} in, {stage.count_out:,} out)."
         )
         d = stage.detail
         if stage.name == "normal check":
             lines.append(
-                f"Dropped: {d.get('dropped_no_contact', 0):,} with a cup off the "
-                f"affordable surface, {d.get('dropped_normal', 0):,} with a normal more "
+                f"Dropped: {_count(d.get('dropped_no_contact', 0))} with a cup off the "
+                f"affordable surface, {_count(d.get('dropped_normal', 0))} with a normal more "
                 f"than {config.normal_tol_deg:g} deg off the approach."
             )
         elif _removed(d):
             lines.append(f"Removed: {_removed(d)}.")
             if d.get("not_examined"):
                 lines.append(
-                    f"{d['not_examined']:,} lower-ranked candidates were not examined "
+                    f"{_count(d['not_examined'])} lower-ranked candidates were not examined "
                     f"(contact_max_candidates = {config.contact_max_candidates:,})."
                 )
         lines.append(f"Try: {HINTS.get(stage.name, '')}.")
@@ -117,7 +130,7 @@ def ranked_table(
         num = f"**{i + 1}**" if i == selected else str(i + 1)
         note = (reach_notes or {}).get(i, "")
         rows.append(
-            f"| {num} | {rk.kind} | {int(rk.n_objects[i])} | {s.sum():.3f} | "
+            f"| {num} | {inert(rk.kind)} | {int(rk.n_objects[i])} | {s.sum():.3f} | "
             f"{s[0]:.3f} | {s[1]:.3f} | {s[2]:.3f} | {cups} | {note} |"
         )
     rows.append(f"\n{rk.count:,} grasps in all")

@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
+from console.gui_values import choice
 from console.plan_view import LOCAL, Notice, PlanView, Selection, SessionListener, session_name
 from console.scene_loading import GENERATED_CAMERA_HEIGHT, load_source, scene_after_pick
 from console.session_core import Mode, same_config
@@ -222,6 +223,7 @@ class OperatorSession(PlanningSession):
         docstring); switching to manual is the holder's too."""
         if mode == self.mode:
             return
+        choice("mode", mode, ("manual", "auto"))
         with self._lock:
             self.arbiter.check(client, f"{mode} mode")
             if mode == "auto":

@@ -1,10 +1,12 @@
 """The console's widgets and their text: status line, Operate, Planner, Why / trace, Layers
 and Audit tabs.
 
-The text functions are pure (testable without a browser); :class:`Panels` builds the viser
-widgets and writes them. viser GUI widgets are shared by all browsers, so a watcher's change
-to one is undone by :meth:`Panels.restore`, which writes the session's state back; the
-handlers compare with that state first, so the write-back does not loop.
+The text functions are pure (testable without a browser); every value in them that comes from
+outside the process goes through :func:`console.markup.inert`. :class:`Panels` builds the viser
+widgets and writes them, and reads them back checked against the console's own options and
+ranges (:mod:`console.gui_values`). viser GUI widgets are shared by all browsers, so a
+watcher's change to one is undone by :meth:`Panels.restore`, which writes the session's state
+back; the handlers compare with that state first, so the write-back does not loop.
 """
 
 from __future__ import annotations
@@ -15,7 +17,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from console.control import ControlState
+from console.gui_values import choice, flag, number, whole
 from console.layers import LAYERS
+from console.markup import inert
 from planner import PlannerConfig, PlanResult
 from planner.gripper import Gripper, preset_names
 
@@ -25,6 +29,18 @@ if TYPE_CHECKING:
     from robot_bridge.messages import ValveState
 
 ALPHA_CHOICES = ("5", "10", "15", "20", "30")
+ENGINES = ("sparse", "dense")
+MODES = ("manual", "auto")
+HITS_OF = ("all orientations", "selected grasp")
+
+SLIDERS = {
+    "sl_voxel": ("Voxel size (mm)", 3.0, 12.0, 0.5),
+    "sl_aff": ("Affordance threshold", 0.0, 0.95, 0.05),
+    "sl_tol": ("Normal tolerance (deg)", 5.0, 30.0, 1.0),
+    "sl_mincups": ("Min cups", 2, 4, 1),
+}
+"""The planner sliders: attribute -> (label, min, max, step); what a browser sends is checked
+against these, not against the widget (whose range a client could have changed)."""
 
 
 def recovery_text(recovery: Any) -> str:
@@ -32,8 +48,9 @@ def recovery_text(recovery: Any) -> str:
     (``recovery``: a :class:`robot_bridge.bridge.Recovery`)."""
     how = "; ".join(recovery.actions) or recovery.message
     return (
-        f"unfinished cycle {recovery.cycle_id} (process ended mid-cycle), last step "
-        f"{recovery.last_step or 'none recorded'}; the cell was brought to a safe state: {how}"
+        f"unfinished cycle {inert(recovery.cycle_id)} (process ended mid-cycle), last step "
+        f"{inert(recovery.last_step or 'none recorded')}; the cell was brought to a safe "
+        f"state: {inert(how)}"
     )
 
 
@@ -55,7 +72,7 @@ def status_line(
     holder = "nobody" if control.holder is None else f"browser {control.holder}"
     wait = f" (waiting: {', '.join(map(str, control.waiting))})" if control.waiting else ""
     line = (
-        f"**{cell_name}** · arm {dot[alive.get('arm', False)]} · valve "
+        f"**{inert(cell_name)}** · arm {dot[alive.get('arm', False)]} · valve "
         f"{dot[alive.get('valve', False)]} · control: {holder}{wait} · mode **{mode}**"
     )
     if estopped:
@@ -77,10 +94,10 @@ def selection_text(sel: Selection) -> str:
     )
     reach = sel.reach
     return (
-        f"**Grasp {sel.index + 1} of {sel.count}** · {g.kind}-cup · "
+        f"**Grasp {sel.index + 1} of {sel.count}** · {inert(g.kind)}-cup · "
         f"n_obj {g.n_objects} · J {g.score:.3f} (J_d {jd:.3f}, J_v {jv:.3f}, J_o {jo:.3f})\n\n"
         f"{cups}\n\napproach {g.approach_error_deg:.1f} deg off the surface normal · reach: "
-        + ("**reachable**" if reach.reachable else f"**unreachable**: {reach.reason}")
+        + ("**reachable**" if reach.reachable else f"**unreachable**: {inert(reach.reason)}")
     )
 
 
@@ -91,18 +108,22 @@ def cycle_text(
     valve_state: ValveState | None,
     gripper: Gripper,
 ) -> str:
-    """The step table of the pick, how it ended, and the per-cup vacuum."""
+    """The step table of the pick, how it ended, and the per-cup vacuum. Step details and the
+    reason a cycle stopped quote the controllers' acks and e-stops (any Zenoh peer's)."""
     lines = ["| step | | ms | detail |", "| --- | --- | ---: | --- |"]
     for s in steps:
-        lines.append(f"| {s.name} | {'ok' if s.ok else '**FAILED**'} | {s.ms:.0f} | {s.detail} |")
+        lines.append(
+            f"| {inert(s.name)} | {'ok' if s.ok else '**FAILED**'} | {s.ms:.0f} | "
+            f"{inert(s.detail)} |"
+        )
     if report is not None and not running:
-        lines.append(f"\n**{'completed' if report.ok else 'stopped: ' + report.reason}**")
+        lines.append(f"\n**{'completed' if report.ok else 'stopped: ' + inert(report.reason)}**")
     if valve_state is not None:
         lines.append("\n| cup | valve | on | vacuum kPa | part |\n| --- | --- | --- | ---: | --- |")
         for k, c in sorted(valve_state.cups.items(), key=lambda kv: int(kv[0])):
             ch = gripper.valve_channels[int(k)] if int(k) < gripper.n_cups else "?"
             lines.append(
-                f"| {k} | {ch} | {'on' if c['on'] else 'off'} | "
+                f"| {inert(k)} | {ch} | {'on' if c['on'] else 'off'} | "
                 f"{c['vacuum_kpa']:.0f} | {'yes' if c['part_present'] else 'no'} |"
             )
     return "\n".join(lines)
@@ -139,7 +160,7 @@ class Panels:
             self.btn_place = g.add_button("Place", color="green", visible=False)
             self.btn_release_part = g.add_button("Release", color="orange", visible=False)
             self.btn_ack = g.add_button("Acknowledge recovery", color="yellow", visible=False)
-            self.dd_mode = g.add_dropdown("Mode", ("manual", "auto"), initial_value="manual")
+            self.dd_mode = g.add_dropdown("Mode", MODES, initial_value="manual")
             self.md_selected = g.add_markdown("")
             self.num_grasp = g.add_number("Grasp #", 1, min=1, step=1)
             self.btn_prev = g.add_button("Previous")
@@ -160,16 +181,15 @@ class Panels:
                 "Affordance map", session.affordances, initial_value=session.affordance
             )
             c = session.config
-            self.sl_voxel = g.add_slider("Voxel size (mm)", 3.0, 12.0, 0.5, c.voxel_size * 1000)
+            shown = config_widget_values(c)
+            self.sl_voxel = g.add_slider(*SLIDERS["sl_voxel"], shown["sl_voxel"])
             self.dd_alpha = g.add_dropdown(
                 "Delta-alpha (deg)", ALPHA_CHOICES, initial_value=f"{c.angle_step_deg:g}"
             )
-            self.sl_aff = g.add_slider(
-                "Affordance threshold", 0.0, 0.95, 0.05, c.affordance_threshold
-            )
-            self.sl_tol = g.add_slider("Normal tolerance (deg)", 5.0, 30.0, 1.0, c.normal_tol_deg)
-            self.sl_mincups = g.add_slider("Min cups", 2, 4, 1, c.min_cups)
-            self.dd_engine = g.add_dropdown("Engine", ("sparse", "dense"), initial_value=c.engine)
+            self.sl_aff = g.add_slider(*SLIDERS["sl_aff"], shown["sl_aff"])
+            self.sl_tol = g.add_slider(*SLIDERS["sl_tol"], shown["sl_tol"])
+            self.sl_mincups = g.add_slider(*SLIDERS["sl_mincups"], shown["sl_mincups"])
+            self.dd_engine = g.add_dropdown("Engine", ENGINES, initial_value=c.engine)
             self.cb_nms = g.add_checkbox("Fold near-duplicates (NMS)", c.nms)
             self.btn_replan = g.add_button("Re-plan")
             self.md_timing = g.add_markdown("")
@@ -179,11 +199,7 @@ class Panels:
             self.plot_trace: Any = None
         with tabs.add_tab("Layers"):
             self.cb_layers = {name: g.add_checkbox(name, layer_visible[name]) for name in LAYERS}
-            self.dd_hits = g.add_dropdown(
-                "Kernel hits of",
-                ("all orientations", "selected grasp"),
-                initial_value="all orientations",
-            )
+            self.dd_hits = g.add_dropdown("Kernel hits of", HITS_OF, initial_value=HITS_OF[0])
         with tabs.add_tab("Audit"):
             self.md_audit = g.add_markdown("")
         self._sources: tuple[str, ...] = tuple(session.sources)
@@ -202,17 +218,36 @@ class Panels:
             self.cb_nms,
         )
 
+    def _slider(self, name: str) -> float:
+        label, lo, hi, _ = SLIDERS[name]
+        return number(label, getattr(self, name).value, lo, hi)
+
     def read_config(self, base: PlannerConfig) -> PlannerConfig:
-        """``base`` with the parameters the widgets show."""
+        """``base`` with the parameters the widgets show, each checked against its slider's
+        range or its dropdown's choices (:class:`~console.gui_values.GuiValueError`)."""
+        label, lo, hi, _ = SLIDERS["sl_mincups"]
         return base.with_(
-            voxel_size=float(self.sl_voxel.value) / 1000.0,
-            angle_step_deg=float(self.dd_alpha.value),
-            affordance_threshold=float(self.sl_aff.value),
-            normal_tol_deg=float(self.sl_tol.value),
-            min_cups=int(self.sl_mincups.value),
-            engine=self.dd_engine.value,
-            nms=bool(self.cb_nms.value),
+            voxel_size=self._slider("sl_voxel") / 1000.0,
+            angle_step_deg=float(choice("Delta-alpha (deg)", self.dd_alpha.value, ALPHA_CHOICES)),
+            affordance_threshold=self._slider("sl_aff"),
+            normal_tol_deg=self._slider("sl_tol"),
+            min_cups=whole(label, self.sl_mincups.value, int(lo), int(hi)),
+            engine=choice("Engine", self.dd_engine.value, ENGINES),
+            nms=flag("Fold near-duplicates (NMS)", self.cb_nms.value),
         )
+
+    def grasp_number(self, count: int) -> int:
+        """The 0-based grasp the Grasp # field asks for, checked against the ``count`` ranked
+        grasps (:class:`~console.gui_values.GuiValueError`)."""
+        return whole("Grasp #", self.num_grasp.value, 1, max(count, 1)) - 1
+
+    def hits_of(self) -> str:
+        """The *Kernel hits of* choice, checked."""
+        return choice("Kernel hits of", self.dd_hits.value, HITS_OF)
+
+    def layer_visible(self, name: str) -> bool:
+        """A layer checkbox's value, checked."""
+        return flag(f"layer {name}", self.cb_layers[name].value)
 
     @staticmethod
     def _put(widget: Any, value: Any) -> None:

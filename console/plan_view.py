@@ -73,7 +73,9 @@ class Selection:
 
 @dataclass(frozen=True)
 class Notice:
-    """A message for the operators.
+    """A message for the operators, shown as a notification: its title and body are plain text
+    in the browser (never markdown or HTML; see :mod:`console.markup`), so they carry outside
+    strings as they are.
 
     Attributes:
         client: the browser it is for; None for every browser.

@@ -14,11 +14,13 @@ from typing import Any
 
 import numpy as np
 
+from console.gui_values import choice
 from console.plan_view import PlanView, Selection, session_name
 from console.scene_loading import load_source
 from console.session_core import SessionCore, same_config
 from console.worker import PlanJob
 from planner import Gripper, MulticupError, PlannerConfig, PlanResult, Scene
+from planner.gripper import preset_names
 from planner.scene_sources import read_upload
 
 AUTO_LOOKAHEAD = 20
@@ -194,9 +196,12 @@ class PlanningSession(SessionCore):
 
     # -- scene, affordance map and gripper -----------------------------------------------------
     def set_scene_source(self, client: int, source: str) -> None:
-        """The holder switches the scene (a built-in, generated, file or uploaded one)."""
+        """The holder switches the scene: one of :attr:`sources` (a built-in, generated, file
+        or uploaded one). Anything else is refused before it is read: a browser can send any
+        string, a server path included."""
         if source == self.source:
             return
+        choice("scene", source, self.sources)
         self.arbiter.check(client, "switch the scene")
         self._check_not_live("switch the scene")
         self._check_idle("switch the scene")
@@ -209,9 +214,7 @@ class PlanningSession(SessionCore):
 
     def upload(self, client: int, name: str, data: bytes) -> Scene:
         """The holder uploads a ``.npz`` scene or a zipped Suction FCN folder."""
-        self.arbiter.check(client, "upload a scene")
-        self._check_not_live("upload a scene")
-        self._check_idle("upload a scene")
+        self.check_upload(client)
         scene = read_upload(name, data)
         label = f"upload:{name}"
         self.uploads[label] = scene
@@ -220,6 +223,14 @@ class PlanningSession(SessionCore):
         self.bin_sim = None
         self._set_scene(scene, label, client)
         return scene
+
+    def check_upload(self, client: int) -> None:
+        """Raise unless ``client`` may upload a scene now: what :meth:`upload` checks before
+        reading, asked too when a transfer starts (:class:`console.client_guard.UploadGuard`),
+        so a refused browser's bytes are never buffered."""
+        self.arbiter.check(client, "upload a scene")
+        self._check_not_live("upload a scene")
+        self._check_idle("upload a scene")
 
     def _check_not_live(self, action: str) -> None:
         if self.live:
@@ -286,9 +297,11 @@ class PlanningSession(SessionCore):
     def set_gripper(self, client: int, name: str) -> None:
         """The holder mounts another gripper: refused while a cycle runs or a part is held;
         otherwise the bridge, the simulated cell, the reachability check and the planner all
-        use it from now on."""
+        use it from now on. ``name``: one of the presets (a path, which ``Gripper.load``
+        would read, is refused)."""
         if name == self.gripper.name:
             return
+        choice("gripper", name, preset_names())
         self.arbiter.check(client, "change the gripper")
         self._check_idle("change the gripper")
         gripper = Gripper.load(name)

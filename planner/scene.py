@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from planner.errors import InputFileError, SceneError
+from planner.scene_npz import MAX_NPZ_BYTES, check_scene_npz
 
 MAX_PIXELS = 4096 * 4096
 """Largest depth image accepted (a 4096 x 4096 sensor; 4000 x 3000 fits)."""
@@ -265,14 +266,18 @@ class Scene:
         np.savez_compressed(Path(path), **arrays)
 
     @classmethod
-    def load(cls, path: str | Path) -> Scene:
-        """Read the project's ``.npz`` layout written by :meth:`save`."""
+    def load(cls, path: str | Path, max_bytes: int | None = None) -> Scene:
+        """Read the project's ``.npz`` layout written by :meth:`save`. The layout is checked
+        from the members' headers first (:func:`planner.scene_npz.check_scene_npz`, at most
+        ``max_bytes`` inflated, by default :data:`~planner.scene_npz.MAX_NPZ_BYTES`), so a
+        wrong or oversized file is refused before any array is inflated."""
         p = Path(path)
         if not p.is_file():
             raise InputFileError(f"scene file {str(p)!r}: not found, expected a .npz file")
+        headers = check_scene_npz(p, MAX_NPZ_BYTES if max_bytes is None else max_bytes)
         try:
             with np.load(p, allow_pickle=False) as data:
-                arrays = {k: data[k] for k in data.files}
+                arrays = {k: data[k] for k in headers}
         except Exception as exc:
             # Corrupt archives fail in many ways (BadZipFile, EOFError, zlib.error, CRC and
             # header ValueErrors, NotImplementedError for odd compression): all mean "not a
@@ -281,11 +286,6 @@ class Scene:
                 f"scene file {str(p)!r}: not a readable .npz ({type(exc).__name__}: {exc}), "
                 "expected a file written by Scene.save"
             ) from exc
-        missing = [k for k in ("depth", "K", "affordance") if k not in arrays]
-        if missing:
-            raise InputFileError(
-                f"scene file {str(p)!r}: missing array(s) {missing}, expected depth, K, affordance"
-            )
         truth = {k[len("truth_") :]: v for k, v in arrays.items() if k.startswith("truth_")}
         return cls.from_arrays(
             arrays["depth"],

@@ -292,7 +292,8 @@ def test_a_held_part_and_an_unfinished_cycle_block_approval_until_dealt_with(app
         # An unfinished cycle of an earlier bridge process: shown, and approval waits for it.
         app.bridge.recovery = Recovery("c-9", "p-1", "lift", (), ("arm stopped",), "c-9")
         app.state_changed()
-        text = "unfinished cycle c-9 (process ended mid-cycle), last step lift"
+        # The record's id is outside text: markdown-escaped (console.markup.inert).
+        text = "unfinished cycle c\\-9 (process ended mid-cycle), last step lift"
         assert text in p.md_alert.content and text in app.md_status.content
         assert p.btn_ack.visible
         with pytest.raises(MulticupError, match="Acknowledge recovery"):

@@ -3,6 +3,8 @@ explanations, picked objects taken out of a scene, and the panel texts."""
 
 from __future__ import annotations
 
+import html
+import re
 import threading
 import time
 
@@ -81,12 +83,19 @@ def test_remove_picked_takes_the_objects_out() -> None:
     assert again.best is None
 
 
+def shown(markdown: str) -> str:
+    """What a reader sees of markdown holding :func:`console.markup.inert` text: its backslash
+    escapes and entities resolved, its word joiners gone."""
+    text = re.sub(r"\\([!-/:-@\[-`{-~])", r"\1", markdown)
+    return html.unescape(text).replace("\u2060", "")
+
+
 def test_panel_texts_for_a_held_part_and_an_unfinished_cycle() -> None:
     from robot_bridge.bridge import Recovery
 
     rec = Recovery("c-9", "p-1", "lift", (1,), ("arm stopped", "cups [0] off"), "c-9 unfinished")
     assert held_text((0, 2)) == "part held on cups 0, 2: place or release"
-    assert recovery_text(rec) == (
+    assert shown(recovery_text(rec)) == (
         "unfinished cycle c-9 (process ended mid-cycle), last step lift; the cell was brought "
         "to a safe state: arm stopped; cups [0] off"
     )
@@ -95,4 +104,4 @@ def test_panel_texts_for_a_held_part_and_an_unfinished_cycle() -> None:
     )
     assert "arm up · valve **DOWN** · control: browser 3 (waiting: 4)" in line
     assert "E-STOP ACTIVE" in line and "part held on cups 1: place or release" in line
-    assert "unfinished cycle c-9" in line
+    assert "unfinished cycle c-9" in shown(line)

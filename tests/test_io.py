@@ -108,3 +108,49 @@ def test_bad_intrinsics_file_names_the_problem_without_a_warning(
         warnings.simplefilter("error")
         with pytest.raises(InputFileError, match=rf"test-camera-intrinsics\.txt.*{why}"):
             load_suction_fcn(folder)
+
+
+def test_a_png_bomb_is_refused_from_its_header(tmp_path: Path) -> None:
+    import tracemalloc
+
+    from PIL import Image
+
+    # 25 million pixels (over MAX_PIXELS) of zeros: a few tens of kB on disk.
+    Image.new("L", (5000, 5000)).save(tmp_path / "bomb.png")
+    assert (tmp_path / "bomb.png").stat().st_size < 200_000
+    tracemalloc.start()
+    try:
+        with pytest.raises(InputFileError, match=r"bomb\.png.*found 5000x5000 pixels"):
+            read_png(tmp_path / "bomb.png")
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 5 * 2**20  # the pixels were never decoded
+
+
+def test_an_hdf5_bomb_is_refused_from_its_dataset_shape(tmp_path: Path, real_dir: Path) -> None:
+    import tracemalloc
+
+    import h5py
+
+    folder = tmp_path / "fcn"
+    shutil.copytree(real_dir, folder)
+    with h5py.File(folder / "test-results.h5", "w") as f:
+        # 300 MB declared, never written: chunked and compressed, the file stays tiny.
+        f.create_dataset(
+            "results",
+            shape=(1, 3, 5000, 5000),
+            dtype="f4",
+            chunks=(1, 1, 500, 500),
+            compression="gzip",
+            fillvalue=0.0,
+        )
+    assert (folder / "test-results.h5").stat().st_size < 100_000
+    tracemalloc.start()
+    try:
+        with pytest.raises(InputFileError, match=r"results: found shape \(1, 3, 5000, 5000\)"):
+            load_suction_fcn(folder)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 64 * 2**20
