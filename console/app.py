@@ -4,7 +4,9 @@ The session decides (control, selection, approval, modes, the dead-man, the grip
 part, recovery); :mod:`console.panels` holds the widgets and their text; :mod:`console.layers`
 draws the 3D view. This module only wires them: viser events go to the session with the
 browser's client id, the session's events come back as drawing. Nothing here decides who may
-do what.
+do what: each browser gets its own Login folder (:mod:`console.login_panel`) whose presses go
+to the session like the rest, and the websocket only opens for the console's own origin
+(:mod:`console.web_guard`).
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ from console.client_guard import DEFAULT_MAX_UPLOAD_BYTES, UploadGuard, only_val
 from console.control import ControlError
 from console.explain import ranked_table, stage_table, why_no_multi
 from console.layers import Layers
+from console.login_panel import LoginPanel
+from console.logins import Logins
 from console.markup import code_block, inert
 from console.operator_session import (
     Notice,
@@ -32,6 +36,7 @@ from console.operator_session import (
     load_source,
 )
 from console.panels import HITS_OF, Panels, cycle_text
+from console.web_guard import WebGuard, guarded_serve, is_loopback
 from console.worker import PLANNERS, PlanJob, Planner, plan_in_process
 from planner import MulticupError, PlannerConfig, Scene
 from planner.scenes import BUILTIN_SCENES
@@ -68,6 +73,8 @@ class ConsoleApp(ConsoleNames, SessionListener):
         camera_hz: float = 2.0,
         planner: str = "inprocess",
         affordance: str = "scene",
+        logins: Logins | None = None,
+        web: WebGuard | None = None,
         max_upload_bytes: int = DEFAULT_MAX_UPLOAD_BYTES,
     ) -> None:
         """``live``: plan the cell's camera stream (``multicup/<cell>/camera/depth``), every
@@ -77,6 +84,10 @@ class ConsoleApp(ConsoleNames, SessionListener):
         planner service (``multicup planner serve``), with the same screens.
         ``affordance``: the map planned on from the start (the *Affordance map* selector's
         choices, "file" for the scene's own, or learned:FILE).
+        ``logins``: who may steer (:class:`~console.logins.Logins`: a users file, or
+        :meth:`~console.logins.Logins.dev_mode` for no login, loopback only); None: nobody can
+        log in, browsers may only look and press E-STOP. ``web``: the websocket's allowed
+        origins besides the console's own, and TLS (:class:`~console.web_guard.WebGuard`).
         ``max_upload_bytes``: the largest upload a browser may start
         (:class:`~console.client_guard.UploadGuard`; more is refused before it is buffered)."""
         import viser
@@ -87,6 +98,13 @@ class ConsoleApp(ConsoleNames, SessionListener):
             raise MulticupError(f"planner: found {planner!r}, expected one of {PLANNERS}")
         # Before the simulated cell starts: a bad name or model file leaves nothing running.
         affordance = checked_affordance(affordance)
+        logins = logins if logins is not None else Logins(None)
+        if logins.dev and not is_loopback(host):
+            raise MulticupError(
+                f"--dev on host {host!r}: refused, a console without logins may only listen on "
+                "loopback (127.0.0.1, ::1 or localhost); drop --dev and log in with a users file"
+            )
+        web = web or WebGuard()
         cell = cell or CellConfig.load()
         scene, bin_sim = load_source(scene_source)
         sources = (
@@ -138,10 +156,23 @@ class ConsoleApp(ConsoleNames, SessionListener):
             sources=sources,
             listener=self,
             planner=plans,
+            logins=logins,
         )
         self.session.use_affordance(affordance)
         self._drawn_scene: Scene | None = None
-        self.server = viser.ViserServer(host=host, port=port, label="multicup", verbose=False)
+        self.web = web
+        self.login_panels: dict[int, LoginPanel] = {}
+        try:
+            with guarded_serve(web, host, port):
+                self.server = viser.ViserServer(
+                    host=host, port=port, label="multicup", verbose=False
+                )
+        except BaseException:
+            self.session.close()
+            self.bridge.close()
+            if self.sim is not None:
+                self.sim.close()
+            raise
         # Before any widget exists: a browser may set only widget values, and an upload is
         # checked at its start (size, control) before a byte of it is buffered.
         only_values(self.server)
@@ -282,10 +313,28 @@ class ConsoleApp(ConsoleNames, SessionListener):
     def _on_connect(self, client: Any) -> None:
         client.camera.position = (0.95, -0.5, 0.75)
         client.camera.look_at = (0.5, 0.0, 0.1)
+        if not self.session.logins.dev:
+            # Under the E-STOP and Release e-stop buttons, above the tabs.
+            order = self.panels.btn_release.order + 0.5
+            panel = LoginPanel(
+                client,
+                order,
+                on_login=lambda user, pw: self._guard(
+                    client, lambda c: self.session.login(c, user, pw)
+                ),
+                on_logout=lambda: self._guard(client, self.session.logout),
+            )
+            self.login_panels[int(client.client_id)] = panel
         self.state_changed()
 
     def _on_disconnect(self, client: Any) -> None:
+        self.login_panels.pop(int(client.client_id), None)
         self.session.disconnect(client_id(client))
+
+    def login_changed(self, client: int) -> None:
+        panel = self.login_panels.get(client)
+        if panel is not None:
+            panel.show(self.session.logins.current(client))
 
     # -- SessionListener: the session's events become drawing ----------------------------------
     def notice(self, n: Notice) -> None:
@@ -396,6 +445,7 @@ class ConsoleApp(ConsoleNames, SessionListener):
         last_seq = 0
         while not self._closed.wait(0.25):
             try:
+                self.session.expire_logins()  # an expired login loses control even when idle
                 if self.session.cycle_running():
                     s = self.bridge.arm_state
                     if s is not None:

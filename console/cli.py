@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from console.client_guard import DEFAULT_MAX_UPLOAD_BYTES
+from console.users_cli import add_users_parser
 from console.worker import PLANNERS
 from planner.cli import build_parser, run
 from planner.errors import ConfigError
@@ -19,7 +20,11 @@ from robot_bridge.cli import add_parsers as bridge_parsers
 def add_console_parser(sub: Any) -> None:
     """``multicup console``: viser is imported only when it runs, so other commands start fast."""
     p = sub.add_parser("console", help="open the operator console (viser) with the simulated cell")
-    p.add_argument("--host", default="127.0.0.1", help="bind address (default loopback only)")
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="bind address (default loopback only; any other needs a users file with a user)",
+    )
     p.add_argument("--port", type=int, default=8080)
     p.add_argument(
         "--scene", default="builtin:bin", help="builtin:NAME, a Suction FCN folder or a .npz scene"
@@ -61,13 +66,64 @@ def add_console_parser(sub: Any) -> None:
         help="the map planned on from the start: scene (the scene's own, default; or file), "
         "analytic, learned or learned:FILE (the Planner tab's selector changes it)",
     )
+    who = p.add_argument_group("who may steer (docs/security.md)")
+    who.add_argument(
+        "--users",
+        metavar="FILE",
+        help="users file (default: $MULTICUP_STATE_DIR/console-users.toml; on loopback a first "
+        "user is created in it when missing)",
+    )
+    who.add_argument(
+        "--dev",
+        action="store_true",
+        help="no logins: every browser may steer (refused unless --host is loopback)",
+    )
+    who.add_argument(
+        "--idle-timeout",
+        type=float,
+        default=15.0,
+        metavar="MINUTES",
+        help="a login ends after this long without a steering action (default 15)",
+    )
+    who.add_argument(
+        "--session-lifetime",
+        type=float,
+        default=12.0,
+        metavar="HOURS",
+        help="and after this long in any case (default 12)",
+    )
+    who.add_argument(
+        "--allow-origin",
+        action="append",
+        default=[],
+        metavar="URL",
+        help="another web origin allowed to open the websocket, e.g. the public "
+        "https://console.example.com of a reverse proxy (repeatable)",
+    )
+    who.add_argument("--tls-cert", metavar="FILE", help="serve https/wss: PEM certificate chain")
+    who.add_argument("--tls-key", metavar="FILE", help="and its PEM private key")
     p.set_defaults(func=_cmd_console)
+    add_users_parser(p)
 
 
 def _cmd_console(args: Any) -> int:
     from console.app import ConsoleApp
+    from console.logins import LoginPolicy
+    from console.users_cli import console_logins
+    from console.web_guard import WebGuard
     from robot_bridge.cell_config import CellConfig
 
+    # Who may steer and from which pages, before anything starts: a refusal leaves nothing up.
+    web = WebGuard.from_options(args.allow_origin, args.tls_cert, args.tls_key)
+    web.ssl_context()
+    for flag, v in (
+        ("--idle-timeout", args.idle_timeout),
+        ("--session-lifetime", args.session_lifetime),
+    ):
+        if not (math.isfinite(v) and v > 0):
+            raise ConfigError(f"{flag} {v!r}: expected a time > 0")
+    policy = LoginPolicy(idle_s=args.idle_timeout * 60, lifetime_s=args.session_lifetime * 3600)
+    logins = console_logins(args.host, args.users, args.dev, policy)
     if not (math.isfinite(args.max_upload_mb) and args.max_upload_mb > 0):
         raise ConfigError(f"--max-upload-mb {args.max_upload_mb!r}: expected a size > 0")
     max_upload = max(1, int(args.max_upload_mb * 2**20))
@@ -89,11 +145,15 @@ def _cmd_console(args: Any) -> int:
         camera_hz=args.camera_hz,
         planner=args.planner,
         affordance=args.affordance,
+        logins=logins,
+        web=web,
         max_upload_bytes=max_upload,
     )
+    port = app.server.get_port()
+    access = "--dev: no logins" if logins.dev else f"log in to steer ({logins.user_count} user(s))"
     print(
-        f"multicup console on http://{args.host}:{args.port}  (scene {app.scene.name}, cell "
-        f"{cell.name}, audit {app.audit.path}); Ctrl-C to stop",
+        f"multicup console on {web.scheme}://{args.host}:{port}  (scene {app.scene.name}, cell "
+        f"{cell.name}, audit {app.audit.path}; {access}); Ctrl-C to stop",
         flush=True,
     )
     try:

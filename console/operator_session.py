@@ -3,11 +3,13 @@
 One session per console process. It holds the plan on screen and its selection, the control
 token, the mode, the pick cycle thread, the gripper and the scene, and it enforces the rules:
 
-* **Only the holder steers.** Selection (Next/Previous, Grasp #, a click in 3D), the scene, an
-  upload, the gripper, the planner parameters, Re-plan, Approve, Reject, auto mode, releasing
-  the e-stop, Place/Release of a held part and acknowledging a recovery all need control; a
-  watcher's attempt raises :class:`~console.control.ControlError` and changes nothing. Anyone
-  may press the e-stop.
+* **Only the holder steers, and only a logged-in operator or engineer may hold control**
+  (:mod:`console.logins`; what is planned is an engineer's). Selection (Next/Previous,
+  Grasp #, a click in 3D), the scene, an upload, the gripper, the planner parameters,
+  Re-plan, Approve, Reject, auto mode, releasing the e-stop, Place/Release of a held part and
+  acknowledging a recovery all need control; a watcher's attempt raises
+  :class:`~console.control.ControlError` and changes nothing. Anyone who sees the page may
+  press the e-stop, logged in or not.
 * **An approval is bound to what the holder saw**: the plan id, the grasp index and the grasp
   itself go to the bridge, which records a hash and refuses an execution of anything else.
 * **Operator dead-man.** Auto mode belongs to the browser that switched it on. When that
@@ -15,7 +17,8 @@ token, the mode, the pick cycle thread, the gripper and the scene, and it enforc
   control), auto mode stops before the next pick; both events are in the audit log. A cycle
   already under way is allowed to finish: it was approved, and stopping mid-lift is less safe
   than completing the place. No further pick starts without a holder, and auto picks carry
-  the session that switched auto on (``browser-3 (auto)``).
+  the session that switched auto on (``alice (operator) browser-3 (auto)``). A login that
+  expires (idle or too old) loses control the same way.
 * **One gripper**: the cell's. Changing it is refused while a cycle runs or a part is held;
   otherwise the bridge, the simulated cell and the reachability check all switch to it.
 * **A held part or an unfinished cycle blocks approval** until the holder places or releases
@@ -127,8 +130,8 @@ class OperatorSession(PlanningSession):
         """The holder approves the selected grasp: reachability, the approval record (bound
         to plan id, grasp index and grasp), then the pick in the cycle thread."""
         with self._lock:
-            self.arbiter.check(client, "approve")
-            return self._approve(client, session_name(client), "manual")
+            self._steer(client, "approve")
+            return self._approve(client, self.who(client), "manual")
 
     def _approve(self, client: int, session: str, mode: str) -> str:
         assert not session.startswith("browser--"), session
@@ -209,12 +212,12 @@ class OperatorSession(PlanningSession):
 
     def reject(self, client: int) -> None:
         """The holder rejects the selected grasp (recorded) and the next one is selected."""
-        self.arbiter.check(client, "reject")
+        self._steer(client, "reject")
         v = self.view
         if v is None or v.count == 0:
             return
         g = v.grasp(v.selected)
-        self.bridge.reject(g, v.plan_id, session_name(client), "operator rejected")
+        self.bridge.reject(g, v.plan_id, self.who(client), "operator rejected")
         v.notes[v.selected] = "rejected"
         self._select(v.selected + 1)
 
@@ -225,32 +228,37 @@ class OperatorSession(PlanningSession):
             return
         choice("mode", mode, ("manual", "auto"))
         with self._lock:
-            self.arbiter.check(client, f"{mode} mode")
+            self._steer(client, f"{mode} mode")
             if mode == "auto":
                 self._check_can_pick("auto mode")
                 self.audit.append(
-                    "state", {"what": "mode", "mode": "auto"}, session=session_name(client)
+                    "state", {"what": "mode", "mode": "auto"}, session=self.who(client)
                 )
                 self.mode = "auto"
                 self.auto_owner = client
+                self.auto_session = self.who(client)
                 threading.Thread(target=self._auto_step, name="auto step", daemon=True).start()
             else:
                 self.mode = "manual"
                 self.auto_owner = None
+                self.auto_session = ""
                 self.audit.append(
-                    "state", {"what": "mode", "mode": "manual"}, session=session_name(client)
+                    "state", {"what": "mode", "mode": "manual"}, session=self.who(client)
                 )
         self.listener.state_changed()
 
     def _auto_step(self) -> None:
         """Auto mode: pick the best reachable grasp of the current plan, for its owner."""
         time.sleep(0.2)
+        self.expire_logins()
         with self._lock:
             if self.mode != "auto" or self.cycle_running() or self.bridge.estopped:
                 return
             owner = self.auto_owner
             if owner is None or not self.arbiter.holds(owner):
                 stop = "nobody holds control"
+            elif not self.logins.allows(owner, "operator"):
+                stop = f"{self.auto_session}'s login no longer allows picking"
             else:
                 v = self.view
                 stop = ""
@@ -271,7 +279,7 @@ class OperatorSession(PlanningSession):
                     else:
                         self._select(found)
                         try:
-                            self._approve(owner, f"{session_name(owner)} (auto)", "auto")
+                            self._approve(owner, f"{self.who(owner)} (auto)", "auto")
                         except MulticupError as exc:
                             stop = str(exc)
         if stop:
@@ -282,7 +290,7 @@ class OperatorSession(PlanningSession):
         """The holder places (arm to place, valves off, home) or releases (those cups off
         where they are) a part left held by a stopped cycle; runs in the cycle thread."""
         with self._lock:
-            self.arbiter.check(client, action)
+            self._steer(client, action)
             if self.cycle_running():
                 raise MulticupError(f"{action}: a cycle is running; wait for it")
             if not self.held:
@@ -291,7 +299,7 @@ class OperatorSession(PlanningSession):
             self.cycle_steps = []
             self.cycle_thread = threading.Thread(
                 target=self._run_hold_action,
-                args=(action, cups, session_name(client)),
+                args=(action, cups, self.who(client)),
                 name=f"hold {action}",
                 daemon=True,
             )
@@ -327,28 +335,31 @@ class OperatorSession(PlanningSession):
 
     def acknowledge_recovery(self, client: int) -> None:
         """The holder has read what the unfinished cycle left behind; picks may start again."""
-        self.arbiter.check(client, "acknowledge recovery")
+        self._steer(client, "acknowledge recovery")
         if self.recovery is None:
             raise MulticupError("acknowledge recovery: there is no unfinished cycle")
-        self.bridge.acknowledge_recovery(session_name(client))
+        self.bridge.acknowledge_recovery(self.who(client))
         self.listener.state_changed()
 
     def estop(self, client: int) -> None:
-        """Always allowed, from any browser: stops everything, auto mode included."""
+        """Always allowed, from any browser, logged in or not: stops everything, auto mode
+        included. Nothing is checked first: stopping must never wait for a login."""
+        who = self.who(client)
         with self._lock:
             if self.mode == "auto":
                 self.mode = "manual"
                 self.auto_owner = None
+                self.auto_session = ""
                 self.audit.append(
                     "state",
                     {"what": "mode", "mode": "manual", "reason": "e-stop"},
-                    session=session_name(client),
+                    session=who,
                 )
-        self.bridge.estop(f"e-stop pressed in {session_name(client)}", source=session_name(client))
+        self.bridge.estop(f"e-stop pressed in {who}", source=who)
         self._tell(None, "E-STOP", "Everything stopped. Release the e-stop to continue.")
         self.listener.state_changed()
 
     def release_estop(self, client: int) -> None:
-        self.arbiter.check(client, "release e-stop")
-        self.bridge.release_estop(source=session_name(client))
+        self._steer(client, "release e-stop")
+        self.bridge.release_estop(source=self.who(client))
         self.listener.state_changed()

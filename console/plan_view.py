@@ -18,8 +18,10 @@ LOCAL = -1
 
 
 def session_name(client: int) -> str:
-    """The operator session recorded with an action: ``browser-<id>``, or ``console`` for
-    :data:`LOCAL`. Never ``browser--1``: a pick is always traceable to a person."""
+    """The operator session recorded with an action of a browser nobody is logged in on:
+    ``browser-<id>``, or ``console`` for :data:`LOCAL`. Never ``browser--1``: a pick is always
+    traceable. With a login the session names the person too
+    (:attr:`console.logins.Login.session_name`, ``alice (operator) browser-3``)."""
     return "console" if client == LOCAL else f"browser-{client}"
 
 
@@ -115,3 +117,6 @@ class SessionListener:
 
     def cycle_progress(self) -> None:
         """A pick step finished or the cycle ended."""
+
+    def login_changed(self, client: int) -> None:
+        """``client`` logged in or out, or its login expired: refresh its Login folder."""

@@ -3,7 +3,9 @@
 :class:`SessionCore` holds what every part of the session reads (the cell, the bridge, the
 plan on screen, the scene, the cycle thread) and decides control: one holder at a time, a
 queue of browsers that asked, the operator dead-man (auto mode belongs to the browser that
-switched it on and stops, recorded, when that browser no longer holds control). Planning
+switched it on and stops, recorded, when that browser no longer holds control) and, before
+control, the role: every steering action asks :class:`~console.logins.Logins` first (who is
+logged in on that browser, with which role; see :mod:`console.logins`). Planning
 (:mod:`console.session_planning`) and picking (:mod:`console.operator_session`) build on it.
 """
 
@@ -17,12 +19,14 @@ from dataclasses import fields
 from typing import TYPE_CHECKING, Any, Literal
 
 from console.control import ControlArbiter
-from console.plan_view import Notice, PlanView, SessionListener, session_name
+from console.logins import Login, LoginRefusedError, Logins
+from console.plan_view import Notice, PlanView, SessionListener
 from console.worker import PlanJob, Planner, PlanWorker, plan_in_process
 from planner import Gripper, MulticupError, PlannerConfig, PlanResult, Scene
 from planner.result import Grasp
 
 if TYPE_CHECKING:
+    from console.users import Role
     from robot_bridge.audit import AuditLog
     from robot_bridge.bridge import Bridge, CycleReport, StepReport
     from robot_bridge.cell_config import CellConfig
@@ -46,7 +50,9 @@ def same_config(a: PlannerConfig, b: PlannerConfig) -> bool:
 class SessionCore(ABC):
     """The session's state, control and mode; see :class:`console.operator_session.OperatorSession`
     for the arguments. ``planner`` plans a job (in-process by default, or a
-    :class:`console.service_planner.ServicePlanner`)."""
+    :class:`console.service_planner.ServicePlanner`). ``logins``: who may steer from which
+    browser (:class:`~console.logins.Logins`); None: nobody can log in, so browsers may only
+    look and press E-STOP (:data:`~console.plan_view.LOCAL` always may act)."""
 
     def __init__(
         self,
@@ -62,6 +68,7 @@ class SessionCore(ABC):
         sources: list[str] | None = None,
         listener: SessionListener | None = None,
         planner: Planner = plan_in_process,
+        logins: Logins | None = None,
     ) -> None:
         if reach is None:
             from robot_bridge.reachability import Reachability
@@ -75,8 +82,11 @@ class SessionCore(ABC):
         self.config = config or PlannerConfig(nms=True)
         self.listener = listener or SessionListener()
         self.arbiter = ControlArbiter()
+        self.logins = logins if logins is not None else Logins(None)
         self.mode: Mode = "manual"
         self.auto_owner: int | None = None
+        # Who switched auto on, as recorded then: their login may have ended by the time it stops.
+        self.auto_session = ""
         self.view: PlanView | None = None
         # Why the newest plan request failed ("" when it did not): the plan on screen may be
         # of an older scene then, so nothing is approved until a plan succeeds.
@@ -163,9 +173,94 @@ class SessionCore(ABC):
         if what in ("alive", "estop", "held", "recovery"):
             self.listener.state_changed()
 
+    # -- logins ----------------------------------------------------------------------------
+    def who(self, client: int) -> str:
+        """The session recorded with ``client``'s actions: ``alice (operator) browser-3``,
+        ``browser-3`` (not logged in, or --dev) or ``console``
+        (:data:`~console.plan_view.LOCAL`)."""
+        return self.logins.session_name(client)
+
+    def _steer(self, client: int, action: str, role: Role = "operator") -> None:
+        """Raise unless ``client`` may do ``action``: logged in with ``role`` (or higher; see
+        :mod:`console.logins`) and holding control. Expired logins end (and lose control)
+        first, so an expired browser is told so."""
+        self.expire_logins()
+        self.logins.require(client, action, role)
+        self.arbiter.check(client, action)
+
+    def login(self, client: int, user: str, password: str) -> Login:
+        """``client`` logs in (recorded, refusals too: :class:`~console.logins.LoginRefusedError`
+        says the same whether the user exists or not). Logging in as someone else on a browser
+        that held control releases it: control was the other person's."""
+        try:
+            new, old = self.logins.login(client, user, password)
+        except LoginRefusedError as exc:
+            self.audit.append(
+                "state",
+                {
+                    "what": "login refused",
+                    "user": user[:64],  # what was typed, bounded: a row, not a dump
+                    "client": client,
+                    "reason": exc.reason,
+                },
+                session=self.who(client),
+            )
+            raise
+        if old is not None and old.user != new.user:
+            self._login_ended(old, f"'{new.user}' logged in on the same browser")
+        self.audit.append(
+            "state",
+            {"what": "login", "user": new.user, "role": new.role, "client": client},
+            session=new.session_name,
+        )
+        self._tell(client, "Logged in", f"{new.user} ({new.role})", "green")
+        self.listener.login_changed(client)
+        self.listener.state_changed()
+        return new
+
+    def logout(self, client: int) -> None:
+        """``client`` logs out: its control is released (to the first who asked)."""
+        login = self.logins.logout(client)
+        if login is not None:
+            self._login_ended(login, "logged out")
+        self.listener.login_changed(client)
+
+    def expire_logins(self) -> None:
+        """End the logins past their idle time or lifetime (see :class:`~console.logins.Logins`);
+        called before every steering action and by the screen's status loop."""
+        for login, why in self.logins.expire():
+            self._login_ended(login, why)
+            self._tell(login.client, "Logged out", f"{why}; log in again to steer")
+            self.listener.login_changed(login.client)
+
+    def _login_ended(self, login: Login, why: str) -> None:
+        """Record that ``login`` ended; its browser loses control and its place in the queue."""
+        self.audit.append(
+            "state",
+            {
+                "what": "logout",
+                "user": login.user,
+                "role": login.role,
+                "client": login.client,
+                "reason": why,
+            },
+            session=login.session_name,
+        )
+        with self._lock:
+            was = self.arbiter.holds(login.client)
+            new = self.arbiter.disconnect(login.client)
+            if was:
+                self._control_left(login.client, new, why, login.session_name)
+        if was and new is not None:
+            self._tell(new, "Control", "You now hold control.", "green")
+        self.listener.state_changed()
+
     # -- control ---------------------------------------------------------------------------
     def take_control(self, client: int) -> bool:
-        """Take control if free (True); otherwise the request is queued and the holder asked."""
+        """Take control if free (True); otherwise the request is queued and the holder asked.
+        Only an operator or engineer may (see :mod:`console.logins`)."""
+        self.expire_logins()
+        self.logins.require(client, "take control", "operator")
         got = self.arbiter.request(client)
         if got:
             self._tell(client, "Control", "You hold control.", "green")
@@ -202,12 +297,26 @@ class SessionCore(ABC):
     def disconnect(self, client: int) -> None:
         """A browser's connection is lost. For the holder this is the operator dead-man:
         control is released (to the first waiting browser, if any), auto mode stops before
-        the next pick, and both are recorded; a cycle under way finishes."""
+        the next pick, and both are recorded; a cycle under way finishes. Its login ends."""
+        who = self.who(client)
+        login = self.logins.forget(client)
+        if login is not None:
+            self.audit.append(
+                "state",
+                {
+                    "what": "logout",
+                    "user": login.user,
+                    "role": login.role,
+                    "client": client,
+                    "reason": "connection lost",
+                },
+                session=who,
+            )
         with self._lock:
             was = self.arbiter.holds(client)
             new = self.arbiter.disconnect(client)
             if was:
-                self._control_left(client, new, "connection lost")
+                self._control_left(client, new, "connection lost", who)
         if was:
             self._tell(
                 None,
@@ -218,16 +327,18 @@ class SessionCore(ABC):
             )
         self.listener.state_changed()
 
-    def _control_left(self, client: int, new: int | None, why: str) -> None:
-        """Record that ``client`` no longer holds control; stop auto mode if it was theirs."""
-        what = "control lost" if why == "connection lost" else "control released"
+    def _control_left(self, client: int, new: int | None, why: str, who: str | None = None) -> None:
+        """Record that ``client`` (recorded as ``who``, by default :meth:`who`) no longer holds
+        control; stop auto mode if it was theirs."""
+        who = who or self.who(client)
+        what = "control released" if why == "released" else "control lost"
         self.audit.append(
             "state",
             {"what": what, "client": client, "new_holder": new, "reason": why},
-            session=session_name(client),
+            session=who,
         )
         if self.mode == "auto":
-            self._stop_auto(f"{session_name(client)} no longer holds control ({why})")
+            self._stop_auto(f"{who} no longer holds control ({why})")
 
     def _stop_auto(self, reason: str) -> None:
         """Back to manual before the next pick; recorded and shown to everyone."""
@@ -235,12 +346,14 @@ class SessionCore(ABC):
             if self.mode != "auto":
                 return
             owner = self.auto_owner
+            session = self.auto_session or (self.who(owner) if owner is not None else "console")
             self.mode = "manual"
             self.auto_owner = None
+            self.auto_session = ""
             self.audit.append(
                 "state",
                 {"what": "mode", "mode": "manual", "reason": reason},
-                session=session_name(owner) if owner is not None else "console",
+                session=session,
             )
         self._tell(None, "Auto mode stopped", reason, "yellow")
         self.listener.state_changed()

@@ -2,8 +2,10 @@
 gripper, parameters), the plan on screen and its selection.
 
 Every change here is the holder's (a watcher's raises :class:`~console.control.ControlError`
-and changes nothing) and re-plans at once, off the UI thread; a newer request supersedes an
-older one. A failed plan is shown and blocks approval until a plan succeeds.
+and changes nothing); what is planned (scene, upload, gripper, affordance map, parameters) is
+an engineer's, selecting and re-planning an operator's too (:mod:`console.logins`). Each
+change re-plans at once, off the UI thread; a newer request supersedes an older one. A failed
+plan is shown and blocks approval until a plan succeeds.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from console.gui_values import choice
-from console.plan_view import PlanView, Selection, session_name
+from console.plan_view import PlanView, Selection
 from console.scene_loading import load_source
 from console.session_core import SessionCore, same_config
 from console.worker import PlanJob
@@ -93,14 +95,14 @@ class PlanningSession(SessionCore):
 
     def request_replan(self, client: int) -> int:
         """Re-plan pressed."""
-        self.arbiter.check(client, "re-plan")
+        self._steer(client, "re-plan")
         return self.replan()
 
     def set_config(self, client: int, config: PlannerConfig) -> bool:
         """New planner parameters from the holder; re-plans when they differ (True)."""
         if same_config(config, self.config):
             return False
-        self.arbiter.check(client, "change the planner parameters")
+        self._steer(client, "change the planner parameters", "engineer")
         self.config = config
         self.listener.state_changed()
         self.replan()
@@ -171,7 +173,7 @@ class PlanningSession(SessionCore):
     # -- selection -------------------------------------------------------------------------
     def select(self, client: int, index: int) -> Selection | None:
         """The holder selects a ranked grasp (Next/Previous, Grasp #, a click in 3D)."""
-        self.arbiter.check(client, "select a grasp")
+        self._steer(client, "select a grasp")
         return self._select(index)
 
     def _select(self, index: int) -> Selection | None:
@@ -202,7 +204,7 @@ class PlanningSession(SessionCore):
         if source == self.source:
             return
         choice("scene", source, self.sources)
-        self.arbiter.check(client, "switch the scene")
+        self._steer(client, "switch the scene", "engineer")
         self._check_not_live("switch the scene")
         self._check_idle("switch the scene")
         if source in self.uploads:
@@ -228,7 +230,7 @@ class PlanningSession(SessionCore):
         """Raise unless ``client`` may upload a scene now: what :meth:`upload` checks before
         reading, asked too when a transfer starts (:class:`console.client_guard.UploadGuard`),
         so a refused browser's bytes are never buffered."""
-        self.arbiter.check(client, "upload a scene")
+        self._steer(client, "upload a scene", "engineer")
         self._check_not_live("upload a scene")
         self._check_idle("upload a scene")
 
@@ -252,15 +254,13 @@ class PlanningSession(SessionCore):
             return
         if name not in self.affordances:
             raise MulticupError(f"affordance: found {name!r}, expected one of {self.affordances}")
-        self.arbiter.check(client, "change the affordance map")
+        self._steer(client, "change the affordance map", "engineer")
         self._check_idle("change the affordance map")
         with self._lock:
             self.affordance = name
             self.scene = self._with_affordance(self.base_scene)
             self.scene_id = self._new_scene_id(self.scene)
-        self.audit.append(
-            "state", {"what": "affordance", "map": name}, session=session_name(client)
-        )
+        self.audit.append("state", {"what": "affordance", "map": name}, session=self.who(client))
         self.listener.state_changed()
         self.replan()
 
@@ -289,7 +289,7 @@ class PlanningSession(SessionCore):
         self.audit.append(
             "state",
             {"what": "scene", "source": label, "scene_id": self.scene_id},
-            session=session_name(client),
+            session=self.who(client),
         )
         self.listener.state_changed()
         self.replan()
@@ -302,7 +302,7 @@ class PlanningSession(SessionCore):
         if name == self.gripper.name:
             return
         choice("gripper", name, preset_names())
-        self.arbiter.check(client, "change the gripper")
+        self._steer(client, "change the gripper", "engineer")
         self._check_idle("change the gripper")
         gripper = Gripper.load(name)
         with self._lock:
@@ -313,8 +313,6 @@ class PlanningSession(SessionCore):
             from robot_bridge.reachability import Reachability
 
             self.reach = Reachability(self.cell)
-        self.audit.append(
-            "state", {"what": "gripper", "gripper": name}, session=session_name(client)
-        )
+        self.audit.append("state", {"what": "gripper", "gripper": name}, session=self.who(client))
         self.listener.state_changed()
         self.replan()

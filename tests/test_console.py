@@ -16,6 +16,7 @@ import pytest
 from bridge_helpers import fast_cell, free_port
 
 from console.control import ControlError
+from console.logins import Logins
 from console.operator_session import LOCAL
 from planner import MulticupError
 from planner.scenes import builtin_scene
@@ -30,6 +31,7 @@ def app(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-de
         fast_cell(),
         port=free_port(),
         audit_path=Path(tmp_path_factory.mktemp("audit")) / "audit.db",
+        logins=Logins.dev_mode(),  # browsers steer without a login (test_console_auth.py: with)
     )
     deadline = time.monotonic() + 30
     while not a.plan_times and time.monotonic() < deadline:  # planned and drawn

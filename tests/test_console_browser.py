@@ -18,6 +18,7 @@ from bridge_helpers import fast_cell, free_port
 
 from console.headless import CHROMIUM
 from console.headless import FLAGS as ARGS
+from console.logins import Logins
 from console.operator_session import LOCAL
 
 SHOTS = (
@@ -45,6 +46,7 @@ def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
         fast_cell(),
         port=free_port(),
         audit_path=Path(tmp_path_factory.mktemp("audit")) / "audit.db",
+        logins=Logins.dev_mode(),  # browsers steer without a login (test_console_auth.py: with)
     )
     assert wait_for(lambda: bool(a.plan_times))  # planned and drawn
     yield a

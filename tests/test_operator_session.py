@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from console.control import ControlError
+from console.logins import Logins
 from console.operator_session import LOCAL, Notice, OperatorSession, SessionListener, load_source
 from planner import Gripper, MulticupError
 from robot_bridge.cell_config import CellConfig
@@ -212,6 +213,7 @@ def made(cell: CellConfig, reach: Any) -> Iterator[Rig]:
         reach=reach,
         sources=["builtin:two_boxes", "builtin:large_box"],
         listener=notices,
+        logins=Logins.dev_mode(),  # client ids steer without a login (test_console_auth.py: with)
     )
     s.start()
     assert wait_for(lambda: s.view is not None and s.view.count > 1)
@@ -485,6 +487,7 @@ def test_the_map_chosen_at_start_is_planned_and_joins_the_choices(
         bin_sim=bin_sim,
         sim=FakeSim(),
         reach=reach,
+        logins=Logins.dev_mode(),
     )
     try:
         with pytest.raises(MulticupError, match="learned:FILE"):
