@@ -45,9 +45,7 @@ plugins:
 
 validation:
   nav:
-    # docs/security-cell.md is written separately: until it lands, its nav entry must not fail
-    # the build (set this back to warn then). Links inside the pages stay strict.
-    not_found: info
+    not_found: warn
   links:
     not_found: warn
     anchors: warn
