@@ -12,6 +12,7 @@ from collections.abc import Callable
 from typing import Any
 
 from console.logins import Login
+from console.markup import inert
 
 NOT_LOGGED_IN = (
     "Not logged in: you may look and press **E-STOP**. Log in to steer (take control, "
@@ -28,7 +29,7 @@ def login_text(login: Login | None) -> str:
         "operator": "may take control and pick",
         "engineer": "may take control, pick and change what is planned",
     }[login.role]
-    return f"Logged in as **{login.user}** ({login.role}): {may}."
+    return f"Logged in as **{inert(login.user)}** ({login.role}): {may}."
 
 
 def _masked(uuid: str) -> str:

@@ -11,7 +11,7 @@ back; the handlers compare with that state first, so the write-back does not loo
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -66,11 +66,19 @@ def status_line(
     estopped: bool,
     held: Sequence[int] = (),
     recovery: Any = None,
+    who: Callable[[int], str] | None = None,
 ) -> str:
-    """The line at the top: controllers, who holds control, mode, and any blocker."""
+    """The line at the top: controllers, who holds control, mode, and any blocker.
+    ``who(client)`` names a browser's person (``alice (operator) browser-3``); without it,
+    the browser's number."""
+
+    def name(client: int) -> str:
+        return inert(who(client)) if who is not None else f"browser {client}"
+
     dot = {True: "up", False: "**DOWN**"}
-    holder = "nobody" if control.holder is None else f"browser {control.holder}"
-    wait = f" (waiting: {', '.join(map(str, control.waiting))})" if control.waiting else ""
+    holder = "nobody" if control.holder is None else name(control.holder)
+    waiting = [name(c) if who is not None else str(c) for c in control.waiting]
+    wait = f" (waiting: {', '.join(waiting)})" if waiting else ""
     line = (
         f"**{inert(cell_name)}** · arm {dot[alive.get('arm', False)]} · valve "
         f"{dot[alive.get('valve', False)]} · control: {holder}{wait} · mode **{mode}**"
@@ -307,7 +315,14 @@ class Panels:
         held = session.held
         rec = session.recovery
         self.md_status.content = status_line(
-            session.cell.name, b.alive, session.arbiter.state, session.mode, b.estopped, held, rec
+            session.cell.name,
+            b.alive,
+            session.arbiter.state,
+            session.mode,
+            b.estopped,
+            held,
+            rec,
+            who=session.who,
         )
         alerts = []
         if rec is not None:

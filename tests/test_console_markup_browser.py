@@ -3,11 +3,12 @@
 The payload of issue #28 (a ``<style>`` hiding every button, an ``<iframe srcdoc>`` whose script
 sets ``window.__pwned``, an ``<img onerror>``, a code fence, a link) goes in through each path
 a stranger has: an e-stop's reason and source published by a Zenoh peer (the cycle table, the
-toast, an ack's detail), an upload's file name and the scene name inside it (the toast, the
-scene selector, the audit panel's code block), a camera frame id (the audit panel, live). Each
-time the page shows the literal ``<iframe`` text, holds no injected element, runs no script,
-and the E-STOP button stays visible. Uploads over the cap or from a watcher are refused with a
-toast, before anything is buffered.
+toast, an ack's detail), a controller's ack reason (the cycle table, the toast), an upload's
+file name and the scene name inside it (the toast, the scene selector, the audit panel's code
+block), a camera frame id (the audit panel, live). Each time the page shows the literal
+``<iframe`` text, holds no injected element, runs no script, and the E-STOP button stays
+visible. Uploads over the cap or from a watcher are refused with a toast, before anything is
+buffered.
 """
 
 from __future__ import annotations
@@ -155,6 +156,35 @@ def test_an_estop_reason_and_source_from_a_zenoh_peer_show_as_text(browser: Any,
     if app.session.held:  # stopped with the part on the cups: let it go where it is
         page.get_by_role("button", name="Release", exact=True).click()
         assert wait_for(lambda: not app.session.held and not app._cycle_running(), 60)
+    page.get_by_role("button", name="Release control", exact=True).click()
+    assert wait_for(lambda: app.arbiter.state.holder is None)
+    page.close()
+
+
+def test_an_ack_reason_from_a_controller_shows_as_text(browser: Any, app: Any) -> None:
+    """A controller's refusal reason travels over Zenoh in its ack (the arm's real session
+    and key; only the reason is a stranger's) to the cycle table and the toast."""
+    from robot_bridge.messages import Ack
+
+    assert wait_for(lambda: not app._cycle_running() and not app.session.held, 60)
+    page = open_page(browser, app)
+    take_control(page, app)
+    arm = app.sim.arm
+    real = arm.server.execute  # what the arm's command server runs for each command
+    arm.server.execute = lambda cmd: Ack(cmd.id, False, "rejected", PAYLOAD, arm.state_dict())
+    try:
+        app.last_report = None
+        page.get_by_role("button", name="Approve", exact=True).click()
+        assert wait_for(lambda: app.last_report is not None, timeout=30)
+        assert PAYLOAD in app.last_report.reason
+        shown = page.locator("td", has_text="<iframe srcdoc=").first
+        shown.wait_for(timeout=20000)
+        assert "**bold**" in shown.inner_text()
+        assert toast(page, "<iframe srcdoc=").is_visible()
+        assert_inert(page)
+    finally:
+        arm.server.execute = real
+    assert wait_for(lambda: not app._cycle_running(), 30)
     page.get_by_role("button", name="Release control", exact=True).click()
     assert wait_for(lambda: app.arbiter.state.holder is None)
     page.close()

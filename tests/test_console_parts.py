@@ -103,5 +103,13 @@ def test_panel_texts_for_a_held_part_and_an_unfinished_cycle() -> None:
         "cell1", {"arm": True, "valve": False}, ControlState(3, (4,)), "manual", True, (1,), rec
     )
     assert "arm up · valve **DOWN** · control: browser 3 (waiting: 4)" in line
+    named = status_line(
+        "cell1", {}, ControlState(3, (4,)), "manual", False, who=lambda c: f"a_b (operator) #{c}"
+    )
+    # A person's name is an outside string: shown, never markdown.
+    assert "control: a_b (operator) #3 (waiting: a_b (operator) #4) · mode **manual**" in shown(
+        named
+    )
+    assert "a\\_b" in named  # the underscore is escaped in the markdown itself
     assert "E-STOP ACTIVE" in line and "part held on cups 1: place or release" in line
     assert "unfinished cycle c-9" in shown(line)
