@@ -29,14 +29,14 @@ import numpy as np
 
 from planner import Gripper, PlannerConfig, plan
 from planner.result import Grasp
-from planner.scenes import builtin_scene
+from planner.sim.builtin import builtin_scene
 from robot_bridge.audit import AuditLog
 from robot_bridge.bridge import Bridge
 from robot_bridge.cell_config import CellConfig
-from robot_bridge.command_query import ask
-from robot_bridge.messages import ValveCommand, new_id
+from robot_bridge.cycle.command_query import ask
+from robot_bridge.network.zenoh_session import free_loopback_port
+from robot_bridge.protocol.messages import ValveCommand, new_id
 from robot_bridge.sim import SimCell
-from robot_bridge.zenoh_session import free_loopback_port
 
 
 def stats(label: str, ms: list[float]) -> None:

@@ -44,13 +44,18 @@ def main() -> int:
     state = tempfile.mkdtemp(prefix="multicup-cells-")
     os.environ["MULTICUP_STATE_DIR"] = state
     from planner import Gripper, PlannerConfig, plan
-    from planner.cli import resolve_scene
+    from planner.sources.resolve import resolve_scene
     from robot_bridge.cell_config import CellConfig
-    from robot_bridge.cell_credentials import CellCredentials
-    from robot_bridge.frames import decode_frame, encode_frame, frame_from_scene, scene_from_frame
-    from robot_bridge.planner_service import PlannerClient
+    from robot_bridge.network.cell_credentials import CellCredentials
+    from robot_bridge.network.zenoh_session import free_loopback_port, open_session
+    from robot_bridge.protocol.frames import (
+        decode_frame,
+        encode_frame,
+        frame_from_scene,
+        scene_from_frame,
+    )
+    from robot_bridge.service.planner_service import PlannerClient
     from robot_bridge.sim import SimCell
-    from robot_bridge.zenoh_session import free_loopback_port, open_session
 
     a = f"tcp/127.0.0.1:{free_loopback_port()}"
     b = f"tcp/127.0.0.1:{free_loopback_port()}"

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from planner import PlannerConfig
-from robot_bridge.zenoh_session import free_loopback_port
+from robot_bridge.network.zenoh_session import free_loopback_port
 
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "suction_fcn_demo"
 

@@ -33,13 +33,14 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from planner.scenes import builtin_scene
+from planner.sim.builtin import builtin_scene
 from robot_bridge.cell_config import CellConfig
-from robot_bridge.controller import CommandServer
+from robot_bridge.controllers.controller import CommandServer
 from robot_bridge.errors import MessageError
-from robot_bridge.keys import Keys
-from robot_bridge.liveliness import wait_alive
-from robot_bridge.messages import (
+from robot_bridge.network.liveliness import wait_alive
+from robot_bridge.network.zenoh_session import free_loopback_port, open_session
+from robot_bridge.protocol.keys import Keys
+from robot_bridge.protocol.messages import (
     MAX_MESSAGE_BYTES,
     Ack,
     ArmCommand,
@@ -48,7 +49,6 @@ from robot_bridge.messages import (
     new_id,
 )
 from robot_bridge.sim import SimCell
-from robot_bridge.zenoh_session import free_loopback_port, open_session
 
 Payload = bytes | str
 

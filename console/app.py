@@ -22,36 +22,24 @@ import numpy as np
 from console.app_names import ConsoleNames, client_id
 from console.client_guard import DEFAULT_MAX_UPLOAD_BYTES, UploadGuard, only_values
 from console.control import ControlError
-from console.explain import ranked_table, stage_table, why_no_multi
+from console.explain import ranked_table, stage_table, why_no_multi_text
 from console.layers import Layers
 from console.login_panel import LoginPanel
 from console.logins import Logins
 from console.markup import code_block, inert
-from console.operator_session import (
-    Notice,
-    OperatorSession,
-    PlanView,
-    Selection,
-    SessionListener,
-    load_source,
-)
+from console.operator_session import OperatorSession
 from console.panels import HITS_OF, Panels, cycle_text
+from console.plan_view import Notice, PlanView, Selection, SessionListener
+from console.scene_loading import GENERATED_CAMERA_HEIGHT, load_source
 from console.web_guard import WebGuard, guarded_serve, is_loopback
 from console.worker import PLANNERS, PlanJob, Planner, plan_in_process
 from planner import MulticupError, PlannerConfig, Scene
-from planner.scenes import BUILTIN_SCENES
+from planner.sim.builtin import BUILTIN_SCENES
 from robot_bridge.audit import AuditLog, default_audit_path
 from robot_bridge.bridge import Bridge
 from robot_bridge.cell_config import CellConfig
 
-__all__ = ["ConsoleApp", "PlanView", "add_parsers", "load_source"]
-
-
-def add_parsers(sub: Any) -> None:
-    """The ``multicup console`` subcommand (it lives in :mod:`console.cli`)."""
-    from console.cli import add_console_parser
-
-    add_console_parser(sub)
+__all__ = ["ConsoleApp", "PlanView", "load_source"]
 
 
 class ConsoleApp(ConsoleNames, SessionListener):
@@ -118,7 +106,6 @@ class ConsoleApp(ConsoleNames, SessionListener):
 
             # The router lives in the simulated cell: it starts before the bridge connects.
             if live:
-                from console.operator_session import GENERATED_CAMERA_HEIGHT
                 from robot_bridge.sim import bin_rerender
 
                 rerender = (
@@ -135,7 +122,7 @@ class ConsoleApp(ConsoleNames, SessionListener):
         # go over its own identity: the bridge's commands the cell and reads no frames.
         self.zenoh_session: Any = None
         if planner == "zenoh" or live:
-            from robot_bridge.zenoh_session import open_session
+            from robot_bridge.network.zenoh_session import open_session
 
             self.zenoh_session = open_session(cell.zenoh, "client", identity="console")
         plans: Planner = plan_in_process
@@ -355,7 +342,7 @@ class ConsoleApp(ConsoleNames, SessionListener):
             self.panels.cb_layers["dropped"].value = True
             self.layers.set_visible("dropped", True)
         self._draw_plan(view)
-        self.panels.md_why.content = why_no_multi(result, job.config) or (
+        self.panels.md_why.content = why_no_multi_text(result, job.config) or (
             f"Multiple-cup grasp found: {view.count} candidates."
         )
         self.panels.md_trace.content = stage_table(result) + _planned_by(result)

@@ -8,6 +8,7 @@ through :func:`console.markup.inert`; counts are formatted as numbers.
 from __future__ import annotations
 
 import numbers
+import warnings
 
 from console.markup import inert
 from planner import PlanResult
@@ -64,8 +65,10 @@ def stage_table(result: PlanResult) -> str:
     return "\n".join(rows)
 
 
-def why_no_multi(result: PlanResult, config: PlannerConfig) -> str:
-    """Where the candidates ran out and what was dropped there; empty when there is a grasp."""
+def why_no_multi_text(result: PlanResult, config: PlannerConfig) -> str:
+    """The console's *Why* text (markdown, every outside string inert): where the candidates
+    ran out and what was dropped there; empty for a multiple-cup grasp. The planner's own
+    one-line reason is :attr:`PlanResult.reason`."""
     if result.kind == "multi":
         return ""
     names = [s.name for s in result.trace]
@@ -135,3 +138,11 @@ def ranked_table(
         )
     rows.append(f"\n{rk.count:,} grasps in all")
     return "\n".join(rows)
+
+
+def why_no_multi(result: PlanResult, config: PlannerConfig) -> str:
+    """Deprecated name of :func:`why_no_multi_text` (kept for one release)."""
+    warnings.warn(
+        "console.explain.why_no_multi is now why_no_multi_text", DeprecationWarning, stacklevel=2
+    )
+    return why_no_multi_text(result, config)

@@ -10,8 +10,8 @@ from collections.abc import Callable
 from typing import Any
 
 from console.latest import Newest
-from robot_bridge.frames import DepthFrame, FrameError, decode_frame
-from robot_bridge.keys import Keys
+from robot_bridge.protocol.frames import DepthFrame, FrameError, decode_frame
+from robot_bridge.protocol.keys import Keys
 
 STALE_S = 2.0
 """A frame older than this (seconds), or a plan of a frame that is not the newest, is stale:

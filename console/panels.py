@@ -26,7 +26,7 @@ from planner.gripper import Gripper, preset_names
 if TYPE_CHECKING:
     from console.operator_session import OperatorSession, Selection
     from robot_bridge.bridge import CycleReport, StepReport
-    from robot_bridge.messages import ValveState
+    from robot_bridge.protocol.messages import ValveState
 
 ALPHA_CHOICES = ("5", "10", "15", "20", "30")
 ENGINES = ("sparse", "dense")

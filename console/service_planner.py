@@ -1,8 +1,8 @@
 """The console planning through the cell's planner service (``--planner zenoh``).
 
 A :class:`ServicePlanner` is a :data:`console.worker.Planner`: it sends the job as a
-``plan_request`` (:mod:`robot_bridge.planner_service`) and turns the ``plan_reply`` back into a
-:class:`~planner.PlanResult`, so the screens are those of the in-process planner. What the
+``plan_request`` (:mod:`robot_bridge.service.planner_service`) and turns the ``plan_reply`` back
+into a :class:`~planner.PlanResult`, so the screens are those of the in-process planner. What the
 reply carries (the ranked grasps exactly as ``multicup plan --json`` writes them, the trace,
 the why-line and the contact stage's seal estimates) rebuilds the grasp list, the selected
 grasp with its contact discs, the candidates and the trace. The point cloud, the voxel grid and
@@ -25,10 +25,10 @@ import numpy as np
 
 from console.worker import PlanJob
 from planner import MulticupError, PlannerConfig, PlanResult, Scene
-from planner.clustering import Clusters, cluster_points
-from planner.points import AffordablePoints, affordable_points
 from planner.result import RankedCandidates, StageTrace
-from planner.voxel_grid import VoxelGrid, voxelize
+from planner.stages.clustering import Clusters, cluster_points
+from planner.stages.points import AffordablePoints, affordable_points
+from planner.stages.voxel_grid import VoxelGrid, voxelize
 
 TIMEOUT_S = 10.0
 """Seconds to wait for one worker's reply (array_4x4 plans in about 3 s here)."""
@@ -161,7 +161,7 @@ class ServicePlanner:
     def __init__(
         self, session: Any, cell: str, timeout_s: float = TIMEOUT_S, client: Any = None
     ) -> None:
-        from robot_bridge.planner_service import MAX_GRASPS, PlannerClient
+        from robot_bridge.service.planner_service import MAX_GRASPS, PlannerClient
 
         self.cell = cell
         self.timeout_s = timeout_s
@@ -183,7 +183,7 @@ class ServicePlanner:
         return result_from_reply(reply, job, box[0])
 
     def _ask(self, job: PlanJob) -> dict[str, Any]:
-        from robot_bridge.frames import encode_frame
+        from robot_bridge.protocol.frames import encode_frame
 
         if job.frame is not None and job.frame_scene:
             reply = self._request(job, frame_id=job.frame.frame_id)
@@ -229,7 +229,7 @@ class ServicePlanner:
 
     def _scene_bytes(self, scene: Scene) -> bytes:
         """``scene`` encoded once (float32 depth: no rounding) and kept for its re-plans."""
-        from robot_bridge.frames import encode_frame, frame_from_scene
+        from robot_bridge.protocol.frames import encode_frame, frame_from_scene
 
         if self._encoded is None or self._encoded[0] is not scene:
             raw = encode_frame(frame_from_scene(scene, self.cell), depth_scale=0)

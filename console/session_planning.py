@@ -23,7 +23,7 @@ from console.session_core import SessionCore, same_config
 from console.worker import PlanJob
 from planner import Gripper, MulticupError, PlannerConfig, PlanResult, Scene
 from planner.gripper import preset_names
-from planner.scene_sources import read_upload
+from planner.sources.resolve import read_upload
 
 AUTO_LOOKAHEAD = 20
 """Auto mode and the first selection look for a reachable grasp among this many."""
@@ -34,7 +34,7 @@ def checked_affordance(name: str) -> str:
     :attr:`PlanningSession.AFFORDANCES`, "file" as "scene" (the scene's own), or learned:FILE,
     whose model is loaded here. Raises :class:`MulticupError` for another name or a model
     file that does not load."""
-    from planner.affordance_net import LEARNED_PREFIX, get_model, parse_learned
+    from planner.affordance.learned import LEARNED_PREFIX, get_model, parse_learned
 
     name = "scene" if name == "file" else name
     if name.startswith(LEARNED_PREFIX + ":"):
@@ -78,9 +78,10 @@ class PlanningSession(SessionCore):
             )
 
     def set_frame(self, frame: Any) -> int:
-        """Live mode: a new camera frame (:class:`robot_bridge.frames.DepthFrame`) becomes the
-        scene and is planned at once; a newer frame supersedes a plan still running."""
-        from robot_bridge.frames import scene_from_frame
+        """Live mode: a new camera frame (:class:`robot_bridge.protocol.frames.DepthFrame`)
+        becomes the scene and is planned at once; a newer frame supersedes a plan still
+        running."""
+        from robot_bridge.protocol.frames import scene_from_frame
 
         scene = scene_from_frame(frame)
         with self._lock:
@@ -242,14 +243,14 @@ class PlanningSession(SessionCore):
             )
 
     def _with_affordance(self, scene: Scene) -> Scene:
-        from planner.scene_sources import apply_affordance
+        from planner.scene import apply_affordance
 
         name = None if self.affordance == "scene" else self.affordance
         return apply_affordance(scene, name, self.gripper.cup_radius)
 
     def set_affordance(self, client: int, name: str) -> None:
         """The holder chooses the map to plan on: the scene's own, the depth-only analytic
-        estimate or the learned one (:mod:`planner.affordance_net`); re-plans."""
+        estimate or the learned one (:mod:`planner.affordance.learned`); re-plans."""
         if name == self.affordance:
             return
         if name not in self.affordances:

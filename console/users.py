@@ -28,7 +28,7 @@ from typing import Literal, cast
 
 from planner.errors import ConfigError, MulticupError
 from planner.tomlio import read_toml
-from robot_bridge.command_record import default_state_dir
+from robot_bridge.state_dir import default_state_dir
 
 Role = Literal["viewer", "operator", "engineer"]
 ROLES: tuple[Role, ...] = ("viewer", "operator", "engineer")

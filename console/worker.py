@@ -27,8 +27,8 @@ class PlanJob:
         asked: ``time.perf_counter()`` seconds when it was asked for.
         kwargs: further :func:`planner.plan` arguments (the trajectory cost).
         scene_id: the console's id of ``scene``.
-        frame: live mode: the camera frame (:class:`robot_bridge.frames.DepthFrame`) the scene
-            was made from, else None.
+        frame: live mode: the camera frame (:class:`robot_bridge.protocol.frames.DepthFrame`)
+            the scene was made from, else None.
         frame_scene: the scene is the frame's own, unchanged (its own affordance map), so a
             planner service that has the frame may be told its id instead of getting the scene.
     """

@@ -1,24 +1,24 @@
 """The bridge: takes an approved grasp through the pick sequence over Zenoh
-(:mod:`robot_bridge.pick_sequence`), and records every approval, command, acknowledgement and
+(:mod:`robot_bridge.cycle.pick_sequence`), and records every approval, command, acknowledgement and
 fault in the audit log.
 
 A timeout, a lost controller, an e-stop, a failed check or any error ends the cycle in the safe
-state (:mod:`robot_bridge.safe_state`): the arm is told to stop, every cup that has reported a
+state (:mod:`robot_bridge.cycle.safe_state`): the arm is told to stop, every cup that has reported a
 part stays on (the part is held until an operator places or releases it, recorded), the other
 cups go off, and the report says why and where the arm stopped. Nothing is retried blindly and
 no command id is sent twice.
 
 The bridge connects as the ``bridge`` identity, the only one the cell's router lets command the
-controllers or release an e-stop (:mod:`robot_bridge.cell_acl`). It holds the liveliness token
-``multicup/<cell>/alive/bridge``; controllers take no motion without it and stop on their own
+controllers or release an e-stop (:mod:`robot_bridge.network.cell_acl`). It holds the liveliness
+token ``multicup/<cell>/alive/bridge``; controllers take no motion without it and stop on their own
 when it disappears (a dead-man for the bridge process). On start, a bridge that finds a cycle in
 the audit log with a start and no end (its process died) brings the cell to the safe state,
 records the recovery, and refuses new cycles until an operator acknowledges it
-(:mod:`robot_bridge.recovery`, :meth:`Bridge.acknowledge_recovery`).
+(:mod:`robot_bridge.cycle.recovery`, :meth:`Bridge.acknowledge_recovery`).
 
-The parts live in their own modules: approval rows (:mod:`robot_bridge.approval_records`),
-one command and its ack (:mod:`robot_bridge.command_query`), what it hears from the cell
-(:mod:`robot_bridge.cell_inputs`).
+The parts live in their own modules: approval rows (:mod:`robot_bridge.cycle.approval_records`),
+one command and its ack (:mod:`robot_bridge.cycle.command_query`), what it hears from the cell
+(:mod:`robot_bridge.cycle.cell_inputs`).
 """
 
 from __future__ import annotations
@@ -31,29 +31,36 @@ from typing import Any
 import numpy as np
 
 from planner.result import Grasp
-from robot_bridge.approval import grasp_hash
-from robot_bridge.approval_records import approval_for, record_approval
 from robot_bridge.audit import AuditLog
 from robot_bridge.cell_config import CellConfig
-from robot_bridge.cell_inputs import CellInputs
-from robot_bridge.command_query import ask
+from robot_bridge.cycle.approval import grasp_hash
+from robot_bridge.cycle.approval_records import approval_for, record_approval
+from robot_bridge.cycle.cell_inputs import CellInputs
+from robot_bridge.cycle.command_query import ask
+from robot_bridge.cycle.host import CycleRun
+from robot_bridge.cycle.pick_sequence import (
+    CycleReport,
+    Sequence,
+    StepReport,
+    hold_steps,
+    pick_steps,
+)
+from robot_bridge.cycle.recovery import Recovery, record_acknowledgement, recover_unfinished
+from robot_bridge.cycle.safe_state import secure, where_stopped
 from robot_bridge.errors import BridgeError
-from robot_bridge.estop import estop_publisher
-from robot_bridge.keys import Keys
-from robot_bridge.messages import Ack, EStop, Message, new_id
-from robot_bridge.pick_sequence import CycleReport, Sequence, StepReport, hold_steps, pick_steps
+from robot_bridge.network.estop import estop_publisher
+from robot_bridge.network.zenoh_session import open_session
+from robot_bridge.protocol.keys import Keys
+from robot_bridge.protocol.messages import Ack, EStop, Message, new_id
 from robot_bridge.reachability import Reach, Reachability
-from robot_bridge.recovery import Recovery, record_acknowledgement, recover_unfinished
-from robot_bridge.safe_state import secure, where_stopped
 from robot_bridge.sqlite_store import undeclare_all
-from robot_bridge.zenoh_session import open_session
 
 __all__ = ["Bridge", "CycleReport", "Recovery", "StepReport"]
 
 
 class Bridge(CellInputs):
     """The console's side of the cell: commands out, states and liveliness in
-    (:class:`~robot_bridge.cell_inputs.CellInputs`)."""
+    (:class:`~robot_bridge.cycle.cell_inputs.CellInputs`)."""
 
     def __init__(
         self,
@@ -101,7 +108,7 @@ class Bridge(CellInputs):
 
     def release_estop(self, source: str = "console") -> None:
         """Release the e-stop: published on the release key, which only the bridge may use
-        (:mod:`robot_bridge.estop`), and recorded."""
+        (:mod:`robot_bridge.network.estop`), and recorded."""
         msg = EStop(False, source, "released")
         self.audit.append("estop", msg.to_dict(), session=source)
         self.release_pub.put(msg.to_json())
@@ -255,7 +262,7 @@ class Bridge(CellInputs):
             self._cycle_lock.release()
 
     # -- the safe state ---------------------------------------------------------------------
-    def safe_state(self, seq: Sequence, reason: str) -> str:
+    def safe_state(self, seq: CycleRun, reason: str) -> str:
         """Stop the arm; keep every cup that holds a part on, switch the other cups off.
         Returns where the arm stopped (one line)."""
         self.audit.append(
@@ -293,11 +300,11 @@ class Bridge(CellInputs):
         msg: Message,
         timeout: float,
         who: str,
-        seq: Sequence,
+        seq: CycleRun,
         abortable: bool = True,
     ) -> Ack:
         """Send one command of ``seq`` and wait for its acknowledgement
-        (:func:`~robot_bridge.command_query.ask`), giving up at the timeout or, when
+        (:func:`~robot_bridge.cycle.command_query.ask`), giving up at the timeout or, when
         ``abortable``, as soon as the cycle is aborted (e-stop, lost controller)."""
         abort = self.abort_reason if abortable else None
         return ask(

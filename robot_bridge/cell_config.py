@@ -13,6 +13,7 @@ import numpy as np
 from planner.gripper import Gripper
 from planner.tomlio import read_toml
 from robot_bridge.errors import CellConfigError
+from robot_bridge.state_dir import default_credentials_dir
 from robot_bridge.transforms import from_rpy_deg
 from static import static_path
 
@@ -63,8 +64,9 @@ class Wall:
 class ZenohSettings:
     """How to reach the cell's Zenoh network (see static/cells/default.toml).
 
-    ``credentials_dir``: the cell's credentials folder (:mod:`robot_bridge.cell_credentials`);
-    :meth:`CellConfig.from_dict` makes it absolute, by default
+    ``credentials_dir``: the cell's credentials folder
+    (:mod:`robot_bridge.network.cell_credentials`); :meth:`CellConfig.from_dict` makes it
+    absolute, by default
     ``$MULTICUP_STATE_DIR/cells/<cell name>``.
     """
 
@@ -240,8 +242,6 @@ class CellConfig:
 def credentials_dir(value: Any, cell: str, source: str) -> Path:
     """``[zenoh] credentials_dir`` made absolute: relative to the config file's folder, or by
     default ``$MULTICUP_STATE_DIR/cells/<cell>``."""
-    from robot_bridge.cell_credentials import default_credentials_dir
-
     if not isinstance(value, str):
         raise CellConfigError(
             f"{source} zenoh.credentials_dir: found {value!r}, expected a folder path"

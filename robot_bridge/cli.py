@@ -19,7 +19,7 @@ def _cmd_sim_cell(args: argparse.Namespace) -> int:
     from planner.errors import ConfigError
     from planner.gripper import Gripper
     from robot_bridge.cell_config import CellConfig
-    from robot_bridge.controller import Faults
+    from robot_bridge.controllers.controller import Faults
     from robot_bridge.sim import SimCell
 
     settle = args.valve_settle
@@ -63,12 +63,12 @@ def _run_until(stop: threading.Event) -> None:
 def _scene_and_bin(source: str) -> tuple[Any, Any]:
     """The scene, and for ``generated:SET[:SEED]`` a function that takes picked objects out
     of the MuJoCo bin behind it and renders what is left (else None)."""
-    from planner.cli import GENERATED_PREFIX, parse_generated, resolve_scene
+    from planner.sources.resolve import GENERATED_PREFIX, parse_generated, resolve_scene
     from robot_bridge.sim import bin_rerender
 
     if not source.startswith(GENERATED_PREFIX):
         return resolve_scene(source), None
-    from planner.scenes.bins import generate_bin
+    from planner.sim.bins import generate_bin
 
     obj_set, seed = parse_generated(source)
     cam_h = 0.8  # the default cell's camera above its tote floor, metres
@@ -81,7 +81,7 @@ def _cmd_planner(args: argparse.Namespace) -> int:
     import sys
 
     from robot_bridge.cell_config import CellConfig
-    from robot_bridge.planner_service import PlannerWorker
+    from robot_bridge.service.planner_service import PlannerWorker
 
     cell = CellConfig.load(args.config)
     if args.cell:
@@ -130,7 +130,7 @@ def _cmd_planner(args: argparse.Namespace) -> int:
 def _cmd_cell(args: argparse.Namespace) -> int:
     """``multicup cell init``: write the cell's credentials and its router's ACL."""
     from robot_bridge.cell_config import CellConfig
-    from robot_bridge.cell_credentials import CellCredentials
+    from robot_bridge.network.cell_credentials import CellCredentials
 
     cell = CellConfig.load(args.cell)
     root = Path(args.dir).expanduser().absolute() if args.dir else Path(cell.zenoh.credentials_dir)

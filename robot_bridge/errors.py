@@ -19,3 +19,9 @@ class MessageError(MulticupError, ValueError):
 
 class ApprovalError(BridgeError):
     """A command was asked for without an approval record (or with a spent one)."""
+
+
+class CycleStoppedError(Exception):
+    """Ends a pick sequence early; the message is the report's reason. Raised by the cycle's
+    steps and commands and caught by its loop (:mod:`robot_bridge.cycle.pick_sequence`), which
+    ends the cycle in the safe state: a caller of the bridge never sees it."""

@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner.fallback import TrajectoryCost
 from planner.result import Grasp
+from planner.single_cup.poses import TrajectoryCost
 from robot_bridge.cell_config import CellConfig
 from robot_bridge.transforms import make_T
 

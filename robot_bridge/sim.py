@@ -1,6 +1,7 @@
 """The simulated cell: a router plus the simulated arm and valve controllers
-(:mod:`robot_bridge.sim_arm`, :mod:`robot_bridge.sim_valve`), each speaking the real protocol
-over a real Zenoh session, and optionally a camera: the embedded default of multicup."""
+(:mod:`robot_bridge.simcell.sim_arm`, :mod:`robot_bridge.simcell.sim_valve`), each speaking the
+real protocol over a real Zenoh session, and optionally a camera
+(:mod:`robot_bridge.simcell.camera`): the embedded default of multicup."""
 
 from __future__ import annotations
 
@@ -13,12 +14,12 @@ import numpy as np
 
 from planner.scene import Scene
 from robot_bridge.cell_config import CellConfig
-from robot_bridge.controller import Faults
+from robot_bridge.controllers.controller import Faults
+from robot_bridge.network.zenoh_session import credentials, open_session
 from robot_bridge.reachability import Reachability
-from robot_bridge.sim_arm import SimArm
-from robot_bridge.sim_controller import STATE_HZ_IDLE, STATE_HZ_MOVING
-from robot_bridge.sim_valve import SimValve
-from robot_bridge.zenoh_session import credentials, open_session
+from robot_bridge.simcell.sim_arm import SimArm
+from robot_bridge.simcell.sim_controller import STATE_HZ_IDLE, STATE_HZ_MOVING
+from robot_bridge.simcell.sim_valve import SimValve
 
 __all__ = [
     "STATE_HZ_IDLE",
@@ -34,10 +35,10 @@ __all__ = [
 def bin_rerender(
     bin_sim: Any, name: str, camera_height: float, seed: int = 0
 ) -> Callable[[list[int]], Scene]:
-    """For a MuJoCo bin (:class:`planner.scenes.bins.BinSim`): a function that takes the given
+    """For a MuJoCo bin (:class:`planner.sim.bin_sim.BinSim`): a function that takes the given
     ground-truth object ids (1-based) out of the bin, lets the rest resettle and renders it
     again from the same camera (for :class:`SimCell`'s ``rerender``)."""
-    from planner.scenes.bins import render_bin
+    from planner.sim.bins import render_bin
 
     rng = np.random.default_rng(seed + 1)
 
@@ -125,7 +126,7 @@ class SimCell:
         self.camera: Any = None
         self._camera_session: Any = None
         if camera_hz > 0:
-            from robot_bridge.camera import CameraPublisher
+            from robot_bridge.simcell.camera import CameraPublisher
 
             self._camera_session = open_session(cell.zenoh, "client", identity="camera")
             self.camera = CameraPublisher(

@@ -11,7 +11,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from robot_bridge.zenoh_session import free_loopback_port
+from robot_bridge.network.zenoh_session import free_loopback_port
 
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "suction_fcn_demo"
 

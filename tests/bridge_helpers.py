@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 from robot_bridge.cell_config import CellConfig
-from robot_bridge.zenoh_session import free_loopback_port as free_port
+from robot_bridge.network.zenoh_session import free_loopback_port as free_port
 
 
 def fast_cell(**zenoh: object) -> CellConfig:

@@ -17,15 +17,15 @@ from bridge_helpers import fast_cell
 from child_process import spawn
 
 from planner import Gripper, PlannerConfig, plan
-from planner.scenes import builtin_scene
+from planner.sim.builtin import builtin_scene
 from robot_bridge.audit import AuditLog
 from robot_bridge.bridge import Bridge
-from robot_bridge.controller import Faults
+from robot_bridge.controllers.controller import Faults
+from robot_bridge.cycle.pick_sequence import PICK_STEPS
 from robot_bridge.errors import ApprovalError, BridgeError
-from robot_bridge.messages import Ack, ArmCommand, decode, new_id
-from robot_bridge.pick_sequence import PICK_STEPS
+from robot_bridge.network.zenoh_session import open_session
+from robot_bridge.protocol.messages import Ack, ArmCommand, decode, new_id
 from robot_bridge.sim import SimCell
-from robot_bridge.zenoh_session import open_session
 
 SCENE = builtin_scene("bin")
 GRASP = plan(SCENE, Gripper.load("two_cup"), PlannerConfig()).best

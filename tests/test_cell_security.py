@@ -17,19 +17,27 @@ import pytest
 import zenoh
 from bridge_helpers import fast_cell, free_port
 
-from planner.scenes import builtin_scene
+from planner.sim.builtin import builtin_scene
 from robot_bridge.audit import AuditLog
 from robot_bridge.bridge import Bridge
-from robot_bridge.cell_acl import CLIENTS, acl_cells
 from robot_bridge.cell_config import CellConfig
-from robot_bridge.cell_credentials import IDENTITIES, CellCredentials
 from robot_bridge.errors import BridgeError
-from robot_bridge.keys import Keys
-from robot_bridge.liveliness import wait_alive
-from robot_bridge.messages import Ack, ArmCommand, ArmState, EStop, ValveCommand, decode, new_id
-from robot_bridge.planner_client import PlannerClient
+from robot_bridge.network.cell_acl import CLIENTS, acl_cells
+from robot_bridge.network.cell_credentials import IDENTITIES, CellCredentials
+from robot_bridge.network.liveliness import wait_alive
+from robot_bridge.network.zenoh_session import credentials, open_session
+from robot_bridge.protocol.keys import Keys
+from robot_bridge.protocol.messages import (
+    Ack,
+    ArmCommand,
+    ArmState,
+    EStop,
+    ValveCommand,
+    decode,
+    new_id,
+)
+from robot_bridge.service.planner_client import PlannerClient
 from robot_bridge.sim import SimCell
-from robot_bridge.zenoh_session import credentials, open_session
 
 SCENE = builtin_scene("bin")
 

@@ -125,8 +125,8 @@ def toast(page: Any, text: str) -> Any:
 
 
 def test_an_estop_reason_and_source_from_a_zenoh_peer_show_as_text(browser: Any, app: Any) -> None:
-    from robot_bridge.messages import EStop
-    from robot_bridge.zenoh_session import open_session
+    from robot_bridge.network.zenoh_session import open_session
+    from robot_bridge.protocol.messages import EStop
 
     page = open_page(browser, app)
     take_control(page, app)
@@ -164,7 +164,7 @@ def test_an_estop_reason_and_source_from_a_zenoh_peer_show_as_text(browser: Any,
 def test_an_ack_reason_from_a_controller_shows_as_text(browser: Any, app: Any) -> None:
     """A controller's refusal reason travels over Zenoh in its ack (the arm's real session
     and key; only the reason is a stranger's) to the cycle table and the toast."""
-    from robot_bridge.messages import Ack
+    from robot_bridge.protocol.messages import Ack
 
     assert wait_for(lambda: not app._cycle_running() and not app.session.held, 60)
     page = open_page(browser, app)
@@ -199,7 +199,7 @@ def upload(page: Any, name: str, data: bytes) -> None:
 def test_an_upload_name_a_scene_name_and_an_audit_row_show_as_text(
     browser: Any, app: Any, tmp_path: Path
 ) -> None:
-    from planner.scenes import builtin_scene
+    from planner.sim.builtin import builtin_scene
 
     assert wait_for(lambda: not app._cycle_running() and not app.session.held, 60)
     holder, watcher = open_page(browser, app), open_page(browser, app)
@@ -250,10 +250,10 @@ def test_an_upload_name_a_scene_name_and_an_audit_row_show_as_text(
 
 
 def test_a_camera_frame_id_from_a_zenoh_peer_shows_as_text(browser: Any, tmp_path: Path) -> None:
-    from planner.scenes import builtin_scene
-    from robot_bridge.frames import encode_frame, frame_from_scene
-    from robot_bridge.keys import Keys
-    from robot_bridge.zenoh_session import open_session
+    from planner.sim.builtin import builtin_scene
+    from robot_bridge.network.zenoh_session import open_session
+    from robot_bridge.protocol.frames import encode_frame, frame_from_scene
+    from robot_bridge.protocol.keys import Keys
 
     live = console(tmp_path, scene="builtin:two_boxes", live=True, camera_hz=0.2)
     peer = open_session(live.cell.zenoh, "client", identity="camera")

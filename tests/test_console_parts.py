@@ -11,13 +11,14 @@ import time
 import numpy as np
 import pytest
 
+from console import explain
 from console.control import ControlArbiter, ControlError, ControlState
-from console.explain import ranked_table, stage_table, why_no_multi
+from console.explain import ranked_table, stage_table, why_no_multi_text
 from console.panels import held_text, recovery_text, status_line
 from console.worker import PlanWorker
 from planner import Gripper, PlannerConfig, plan
-from planner.scenes import builtin_scene
-from planner.scenes.editing import remove_picked
+from planner.sim.builtin import builtin_scene
+from planner.sim.editing import remove_picked
 
 
 def test_control_is_held_by_one_browser() -> None:
@@ -62,15 +63,17 @@ def test_explanations_name_the_stage() -> None:
     g = Gripper.load("two_cup")
     cfg = PlannerConfig()
     sphere = plan(builtin_scene("sphere"), g, cfg)
-    text = why_no_multi(sphere, cfg)
+    text = why_no_multi_text(sphere, cfg)
     assert "normal check" in text and "single cup" in text
     assert "| normal check |" in stage_table(sphere)
     boxes = plan(builtin_scene("two_boxes"), g, cfg)
-    assert why_no_multi(boxes, cfg) == ""
+    assert why_no_multi_text(boxes, cfg) == ""
     table = ranked_table(boxes, 0)
     assert "**1**" in table and "| multi | 2 |" in table
     empty = plan(builtin_scene("two_boxes").with_affordance(np.zeros((480, 640), np.float32)), g)
-    assert "points" in why_no_multi(empty, cfg) and ranked_table(empty, 0) == "_no grasps_"
+    assert "points" in why_no_multi_text(empty, cfg) and ranked_table(empty, 0) == "_no grasps_"
+    with pytest.deprecated_call():
+        assert explain.why_no_multi(sphere, cfg) == text  # the old name, for one release
 
 
 def test_remove_picked_takes_the_objects_out() -> None:

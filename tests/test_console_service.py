@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from bridge_helpers import fast_cell, free_port
 
-from console.explain import ranked_table, stage_table, why_no_multi
+from console.explain import ranked_table, stage_table, why_no_multi_text
 from console.operator_session import LOCAL
 from console.service_planner import (
     PlannerServiceError,
@@ -23,10 +23,10 @@ from console.service_planner import (
 )
 from console.worker import PlanJob, plan_in_process
 from planner import Gripper, MulticupError, PlannerConfig, plan
-from planner.scenes import builtin_scene
+from planner.sim.builtin import builtin_scene
 from robot_bridge.errors import BridgeError
-from robot_bridge.frames import decode_frame, frame_from_scene, scene_from_frame
-from robot_bridge.planner_service import PlannerWorker, contact_rows
+from robot_bridge.protocol.frames import decode_frame, frame_from_scene, scene_from_frame
+from robot_bridge.service.planner_service import PlannerWorker, contact_rows
 
 GRIPPER = Gripper.load("two_cup")
 CONFIG = PlannerConfig(nms=True)
@@ -69,7 +69,7 @@ def test_a_reply_becomes_the_in_process_result(scene_name: str) -> None:
     if local.best is not None:
         assert remote.best is not None and remote.best.to_dict() == local.best.to_dict()
     assert ranked_table(remote, 0) == ranked_table(local, 0)
-    assert why_no_multi(remote, job.config) == why_no_multi(local, job.config)
+    assert why_no_multi_text(remote, job.config) == why_no_multi_text(local, job.config)
     assert [(s.name, s.count_in, s.count_out) for s in remote.trace] == [
         (s.name, s.count_in, s.count_out) for s in local.trace
     ]

@@ -14,15 +14,15 @@ import numpy as np
 import pytest
 from bridge_helpers import fast_cell
 
-from planner.scenes import builtin_scene
+from planner.sim.builtin import builtin_scene
 from robot_bridge.cell_config import CellConfig
-from robot_bridge.command_record import CommandRecord, record_path_for
-from robot_bridge.controller import Faults
-from robot_bridge.keys import Keys
-from robot_bridge.liveliness import wait_alive
-from robot_bridge.messages import Ack, ArmCommand, ValveCommand, decode, new_id
+from robot_bridge.controllers.command_record import CommandRecord, record_path_for
+from robot_bridge.controllers.controller import Faults
+from robot_bridge.network.liveliness import wait_alive
+from robot_bridge.network.zenoh_session import open_session
+from robot_bridge.protocol.keys import Keys
+from robot_bridge.protocol.messages import Ack, ArmCommand, ValveCommand, decode, new_id
 from robot_bridge.sim import SimCell
-from robot_bridge.zenoh_session import open_session
 
 SCENE = builtin_scene("bin")
 

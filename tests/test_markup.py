@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from markdown_it import MarkdownIt
 
 from console.control import ControlState
-from console.explain import stage_table, why_no_multi
+from console.explain import stage_table, why_no_multi_text
 from console.markup import MAX_CHARS, code_block, inert
 from console.panels import cycle_text, recovery_text, selection_text, status_line
 from planner import PlannerConfig
@@ -151,7 +151,7 @@ def test_stage_names_reasons_and_recovery_records_are_text() -> None:
     )
     result = fake(kind="none", trace=[stage], total_ms=1.0, reason=HOSTILE)
     result.stage = lambda name: stage
-    for text in (stage_table(result), why_no_multi(result, PlannerConfig())):
+    for text in (stage_table(result), why_no_multi_text(result, PlannerConfig())):
         html = MD.render(text)
         assert "<img" not in html and "<iframe" not in html and "&lt;iframe" in html
     rec = Recovery("c-1", "p-1", HOSTILE, (1,), (HOSTILE,), "msg")

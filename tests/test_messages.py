@@ -3,7 +3,7 @@ import json
 import pytest
 
 from robot_bridge.errors import MessageError
-from robot_bridge.messages import (
+from robot_bridge.protocol.messages import (
     MAX_DEPTH,
     MAX_MESSAGE_BYTES,
     Ack,

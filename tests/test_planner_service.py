@@ -12,8 +12,9 @@ import pytest
 from bridge_helpers import fast_cell
 
 from planner import Gripper, PlannerConfig, plan
-from planner.scenes import builtin_scene
-from robot_bridge.frames import (
+from planner.sim.builtin import builtin_scene
+from robot_bridge.network.zenoh_session import open_session
+from robot_bridge.protocol.frames import (
     DepthFrame,
     FrameError,
     decode_frame,
@@ -21,9 +22,8 @@ from robot_bridge.frames import (
     frame_from_scene,
     scene_from_frame,
 )
-from robot_bridge.planner_service import PlannerClient, PlannerWorker
+from robot_bridge.service.planner_service import PlannerClient, PlannerWorker
 from robot_bridge.sim import SimCell
-from robot_bridge.zenoh_session import open_session
 
 SCENE = builtin_scene("two_boxes")
 
@@ -140,7 +140,7 @@ def test_a_named_frame_is_held_for_its_request_while_it_waits(
 ) -> None:  # type: ignore[no-untyped-def]
     """A request queued behind others is planned on the frame it named even when that frame
     has left the worker's last frames before its turn (the frame is pinned on arrival)."""
-    import robot_bridge.planner_service as service
+    import robot_bridge.service.planner_service as service
 
     cell, _sim, _session, _workers = cell_with_camera
     w, _client, fid = one_worker(cell_with_camera)
@@ -170,7 +170,7 @@ def test_a_request_that_overtakes_its_frame_waits_for_it(cell_with_camera) -> No
     already let go is refused at once."""
     import threading
 
-    from robot_bridge.keys import Keys
+    from robot_bridge.protocol.keys import Keys
 
     cell, _sim, _session, _workers = cell_with_camera
     w, _client, first = one_worker(cell_with_camera)

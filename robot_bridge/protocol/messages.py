@@ -21,7 +21,7 @@ from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar, Literal
 
 from robot_bridge.errors import MessageError
-from robot_bridge.wire_fields import (
+from robot_bridge.protocol.wire_fields import (
     MAX_CUPS,
     MAX_ID_CHARS,
     MAX_JOINT_RAD,

@@ -1,6 +1,6 @@
 """What every controller shares: a queryable that validates commands, answers malformed ones
 with an error reply, never executes a command id twice (a durable record,
-:mod:`robot_bridge.command_record`, also across restarts), and a liveliness token."""
+:mod:`robot_bridge.controllers.command_record`, also across restarts), and a liveliness token."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from robot_bridge.command_record import CommandRecord, record_path_for
+from robot_bridge.controllers.command_record import CommandRecord, record_path_for
 from robot_bridge.errors import MessageError
-from robot_bridge.messages import Ack, Message, command_id_of, decode
+from robot_bridge.protocol.messages import Ack, Message, command_id_of, decode
 
 #: How long ``close`` waits for the worker to finish the command in progress.
 CLOSE_WAIT_S = 1.0
@@ -46,7 +46,7 @@ class CommandServer:
     Every query is answered (unless a fault switch drops it): a command that does not decode,
     or anything that goes wrong before it runs, gets a ``rejected`` ack with the reason. Each
     command id is recorded as running in ``record_path`` (SQLite; by default
-    :func:`~robot_bridge.command_record.record_path_for` of ``key``, under
+    :func:`~robot_bridge.controllers.command_record.record_path_for` of ``key``, under
     ``$MULTICUP_STATE_DIR``) before it executes, and its ack after; a repeat is answered from
     that record with ``duplicate`` true and never executed again. ``record_size`` is the
     number of acks cached in memory in front of the file.

@@ -9,8 +9,8 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-from robot_bridge.frames import encode_frame, frame_from_scene, new_frame_id
-from robot_bridge.keys import Keys
+from robot_bridge.protocol.frames import encode_frame, frame_from_scene, new_frame_id
+from robot_bridge.protocol.keys import Keys
 
 
 class CameraPublisher:

@@ -6,15 +6,12 @@ cycles until an operator acknowledges it (:meth:`robot_bridge.bridge.Bridge.ackn
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 from robot_bridge.audit import AuditLog
-from robot_bridge.messages import new_id
-from robot_bridge.pick_sequence import Sequence
-from robot_bridge.safe_state import secure
-
-if TYPE_CHECKING:
-    from robot_bridge.bridge import Bridge
+from robot_bridge.cycle.host import CycleHost
+from robot_bridge.cycle.pick_sequence import Sequence
+from robot_bridge.cycle.safe_state import secure
+from robot_bridge.protocol.messages import new_id
 
 
 @dataclass(frozen=True)
@@ -39,7 +36,7 @@ class Recovery:
     cycles: tuple[str, ...] = ()
 
 
-def recover_unfinished(bridge: Bridge) -> Recovery | None:
+def recover_unfinished(bridge: CycleHost) -> Recovery | None:
     """Bring the cell to the safe state when an earlier bridge died mid-cycle, recorded per
     unfinished cycle; None when no unacknowledged cycle was left unfinished."""
     pending = [c for c in bridge.audit.unfinished_cycles() if not c.acknowledged]

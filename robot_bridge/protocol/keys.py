@@ -33,17 +33,21 @@ class Keys:
     valve_state = _Key("valve/state")
     estop = _Key(
         "estop",
-        "E-stop trigger, any identity (a release here is ignored: :mod:`robot_bridge.estop`).",
+        "E-stop trigger, any identity "
+        "(a release here is ignored: :mod:`robot_bridge.network.estop`).",
     )
     estop_release = _Key(
-        "estop/release", "E-stop release, the bridge only (:mod:`robot_bridge.estop`)."
+        "estop/release", "E-stop release, the bridge only (:mod:`robot_bridge.network.estop`)."
     )
-    camera_depth = _Key("camera/depth", "Depth frames, binary (:mod:`robot_bridge.frames`).")
+    camera_depth = _Key(
+        "camera/depth", "Depth frames, binary (:mod:`robot_bridge.protocol.frames`)."
+    )
     camera_info = _Key(
         "camera/info", "The newest frame's id and time, JSON (small, for who needs no pixels)."
     )
     planner_plan = _Key(
-        "planner/plan", "The planner service's queryable (:mod:`robot_bridge.planner_service`)."
+        "planner/plan",
+        "The planner service's queryable (:mod:`robot_bridge.service.planner_service`).",
     )
 
     @property

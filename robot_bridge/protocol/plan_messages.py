@@ -1,8 +1,8 @@
 """The planner service's messages: a ``plan_request`` and its ``plan_reply``, parsed and built
-here (the service itself is :mod:`robot_bridge.planner_service`).
+here (the service itself is :mod:`robot_bridge.service.planner_service`).
 
 Request (JSON payload; a frame may ride along as the query's attachment, in the encoding of
-:mod:`robot_bridge.frames`)::
+:mod:`robot_bridge.protocol.frames`)::
 
     {"v": 1, "type": "plan_request", "id": str, "frame_id": str | "latest",
      "gripper": preset name, "config": {PlannerConfig field: value}, "max_grasps": int}
@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from robot_bridge.errors import MessageError
-from robot_bridge.messages import MAX_ID_CHARS, _load
+from robot_bridge.protocol.messages import MAX_ID_CHARS, _load
 
 MAX_GRASPS = 200
 """The most grasps a reply lists (``max_grasps``)."""

@@ -7,8 +7,8 @@ import threading
 import time
 from pathlib import Path
 
-from robot_bridge.command_record import default_state_dir
 from robot_bridge.sqlite_store import open_sqlite
+from robot_bridge.state_dir import default_state_dir
 
 
 class PlanRecord:

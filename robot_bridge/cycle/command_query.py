@@ -3,7 +3,7 @@
 The command row is written before the query goes out and the ack row when it comes back, so
 that the audit log shows every command a controller may have executed. Whatever goes wrong
 (timeout, error reply, malformed or mismatched ack, an abort while waiting) is recorded as a
-fault and raised as :class:`~robot_bridge.pick_sequence.CycleStoppedError`: the sequence stops.
+fault and raised as :class:`~robot_bridge.errors.CycleStoppedError`: the sequence stops.
 """
 
 from __future__ import annotations
@@ -14,9 +14,8 @@ from collections.abc import Callable
 from typing import Any
 
 from robot_bridge.audit import AuditLog
-from robot_bridge.errors import MessageError
-from robot_bridge.messages import Ack, Message, decode
-from robot_bridge.pick_sequence import CycleStoppedError
+from robot_bridge.errors import CycleStoppedError, MessageError
+from robot_bridge.protocol.messages import Ack, Message, decode
 
 
 def ask(

@@ -1,22 +1,18 @@
 """The safe-state rule, applied to a stopped sequence and to a crash recovery alike (issues 10,
 13): stop the arm; keep every cup that holds a part on; switch every other cup off; say where
-the arm stopped. See :mod:`robot_bridge.pick_sequence` for when it applies.
+the arm stopped. See :mod:`robot_bridge.cycle.pick_sequence` for when it applies.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
-from robot_bridge.messages import ArmCommand, new_id
-from robot_bridge.pick_sequence import CycleStoppedError, Sequence
-
-if TYPE_CHECKING:
-    from robot_bridge.bridge import Bridge
+from robot_bridge.cycle.host import CycleHost, CycleRun
+from robot_bridge.errors import CycleStoppedError
+from robot_bridge.protocol.messages import ArmCommand, new_id
 
 
-def secure(bridge: Bridge, seq: Sequence) -> tuple[np.ndarray | None, list[str]]:
+def secure(bridge: CycleHost, seq: CycleRun) -> tuple[np.ndarray | None, list[str]]:
     """Stop the arm; from a fresh valve report, every engaged cup reporting a part joins the
     held cups (a held cup stays held while it is on); every other cup that is on goes off.
     Returns the joints the arm stopped at ((n_joints,) radians, None when unknown) and what was
@@ -53,7 +49,7 @@ def secure(bridge: Bridge, seq: Sequence) -> tuple[np.ndarray | None, list[str]]
 
 
 def where_stopped(
-    bridge: Bridge, seq: Sequence, q: np.ndarray | None, held: tuple[int, ...]
+    bridge: CycleHost, seq: CycleRun, q: np.ndarray | None, held: tuple[int, ...]
 ) -> str:
     """One line for the operator: where the TCP stopped (base frame, metres), how far above
     the grasp of a pick, and which cups hold a part. ``q``: (n_joints,) radians, None for the

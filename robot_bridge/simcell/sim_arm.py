@@ -10,10 +10,10 @@ from typing import Any
 import numpy as np
 
 from robot_bridge.cell_config import CellConfig
-from robot_bridge.controller import Faults
-from robot_bridge.messages import Ack, ArmCommand, ArmState, EStop
+from robot_bridge.controllers.controller import Faults
+from robot_bridge.protocol.messages import Ack, ArmCommand, ArmState, EStop
 from robot_bridge.reachability import Reachability
-from robot_bridge.sim_controller import STATE_HZ_IDLE, STATE_HZ_MOVING, SimController
+from robot_bridge.simcell.sim_controller import STATE_HZ_IDLE, STATE_HZ_MOVING, SimController
 
 
 class SimArm(SimController):

@@ -25,12 +25,23 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from robot_bridge.messages import ArmCommand, ValveCommand, new_id
+from robot_bridge.cycle.host import CycleHost
+from robot_bridge.errors import CycleStoppedError
+from robot_bridge.protocol.messages import ArmCommand, ValveCommand, new_id
 from robot_bridge.reachability import Reach
 
 if TYPE_CHECKING:
     from planner.result import Grasp
-    from robot_bridge.bridge import Bridge
+
+__all__ = [
+    "PICK_STEPS",
+    "CycleReport",
+    "CycleStoppedError",
+    "Sequence",
+    "StepReport",
+    "hold_steps",
+    "pick_steps",
+]
 
 PICK_STEPS: tuple[str, ...] = (
     "approval",
@@ -88,18 +99,15 @@ class CycleReport:
     kind: str = "pick"
 
 
-class CycleStoppedError(Exception):
-    """Ends a sequence early; the message is the report's reason."""
-
-
 @dataclass(eq=False)
 class Sequence:
-    """One run of a list of steps against the bridge's controllers.
+    """One run of a list of steps against the controllers of ``bridge`` (a
+    :class:`~robot_bridge.cycle.host.CycleHost`).
 
     ``steps`` are (name, function) pairs; a function returns the step's detail text or raises
-    :class:`CycleStoppedError`. Any other exception also ends the sequence in the safe state
-    (its type and message become the reason), so that a bug never leaves valves or the arm in
-    an unknown state without a record.
+    :class:`~robot_bridge.errors.CycleStoppedError`. Any other exception also ends the sequence
+    in the safe state (its type and message become the reason), so that a bug never leaves
+    valves or the arm in an unknown state without a record.
 
     Attributes:
         cycle_id, plan_id, scene_id, session: the ids its audit rows and commands carry.
@@ -109,7 +117,7 @@ class Sequence:
         grasp: a pick's grasp, camera frame (to say where the arm stopped).
     """
 
-    bridge: Bridge
+    bridge: CycleHost
     cycle_id: str
     plan_id: str
     scene_id: str
@@ -240,7 +248,7 @@ class Sequence:
                 pass
 
 
-def _alive(b: Bridge, who: tuple[str, ...]) -> Callable[[], str]:
+def _alive(b: CycleHost, who: tuple[str, ...]) -> Callable[[], str]:
     """The step that checks the ``who`` controllers are alive."""
 
     def run() -> str:

@@ -13,10 +13,10 @@ from scipy.spatial import cKDTree
 
 from planner.scene import Scene
 from robot_bridge.cell_config import CellConfig
-from robot_bridge.controller import Faults
-from robot_bridge.messages import Ack, ArmState, EStop, ValveCommand, ValveState
+from robot_bridge.controllers.controller import Faults
+from robot_bridge.protocol.messages import Ack, ArmState, EStop, ValveCommand, ValveState
 from robot_bridge.reachability import Reachability
-from robot_bridge.sim_controller import SimController
+from robot_bridge.simcell.sim_controller import SimController
 from robot_bridge.transforms import inverse
 
 
@@ -73,7 +73,7 @@ class SimValve(SimController):
             ids = np.asarray(scene.truth["object_id"]).astype(np.int64)
             surface = ids > 0
         surface &= scene.depth > 0
-        from planner.points import backproject
+        from planner.geometry.camera import backproject
 
         rows, cols = np.nonzero(surface)
         pts = backproject(

@@ -14,7 +14,6 @@ disk with the next claim; losing it in a power cut only turns a later repeat's a
 
 from __future__ import annotations
 
-import os
 import sqlite3
 import threading
 import time
@@ -22,8 +21,9 @@ from collections import OrderedDict
 from pathlib import Path
 
 from robot_bridge.errors import BridgeError, MessageError
-from robot_bridge.messages import Ack, decode
+from robot_bridge.protocol.messages import Ack, decode
 from robot_bridge.sqlite_store import Checkpointer
+from robot_bridge.state_dir import default_state_dir
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS commands (
@@ -38,12 +38,6 @@ CREATE TABLE IF NOT EXISTS commands (
 
 class RecordClosedError(BridgeError):
     """The command record was used after :meth:`CommandRecord.close`."""
-
-
-def default_state_dir() -> Path:
-    """``$MULTICUP_STATE_DIR``, by default ``~/.local/state/multicup``."""
-    base = os.environ.get("MULTICUP_STATE_DIR") or str(Path.home() / ".local/state/multicup")
-    return Path(base)
 
 
 def record_path_for(key: str) -> Path:

@@ -1,6 +1,6 @@
-"""What both simulated controllers share (:mod:`robot_bridge.sim_arm`,
-:mod:`robot_bridge.sim_valve`): their own client session (as their own identity), a state
-publisher, the e-stop subscriptions (trigger and release, :mod:`robot_bridge.estop`), the
+"""What both simulated controllers share (:mod:`robot_bridge.simcell.sim_arm`,
+:mod:`robot_bridge.simcell.sim_valve`): their own client session (as their own identity), a state
+publisher, the e-stop subscriptions (trigger and release, :mod:`robot_bridge.network.estop`), the
 command server, the liveliness token, the bridge's dead-man, the bridge-token rule and a
 publishing loop.
 
@@ -16,11 +16,11 @@ from collections.abc import Callable
 from typing import Any, TypeVar
 
 from robot_bridge.cell_config import CellConfig
-from robot_bridge.controller import CommandServer, Faults
-from robot_bridge.keys import Keys
-from robot_bridge.messages import Ack, EStop, Message, decode_sample
+from robot_bridge.controllers.controller import CommandServer, Faults
+from robot_bridge.network.zenoh_session import open_session
+from robot_bridge.protocol.keys import Keys
+from robot_bridge.protocol.messages import Ack, EStop, Message, decode_sample
 from robot_bridge.reachability import Reachability
-from robot_bridge.zenoh_session import open_session
 
 M = TypeVar("M", bound=Message)
 
@@ -143,7 +143,7 @@ class SimController:
     @staticmethod
     def decoded(kind: type[M], handler: Callable[[M], None]) -> Callable[[Any], None]:
         """A subscriber callback that hands ``handler`` each sample decoded as ``kind``
-        (:func:`robot_bridge.messages.decode_sample`: a malformed one is dropped)."""
+        (:func:`robot_bridge.protocol.messages.decode_sample`: a malformed one is dropped)."""
 
         def on_sample(sample: Any) -> None:
             msg = decode_sample(sample, kind)

@@ -1,8 +1,8 @@
 """What the bridge hears from the cell, kept current by Zenoh subscriptions: the controllers'
 liveliness, the arm and valve states, e-stops (a release only from the release key,
-:mod:`robot_bridge.estop`) and the camera's newest frame id; the abort flag
+:mod:`robot_bridge.network.estop`) and the camera's newest frame id; the abort flag
 that a lost controller or an e-stop raises for the running sequence; and the cups that hold a
-part (:mod:`robot_bridge.held_cups`). Every change goes to the bridge's ``listeners``.
+part (:mod:`robot_bridge.cycle.held_cups`). Every change goes to the bridge's ``listeners``.
 
 A base class of :class:`robot_bridge.bridge.Bridge`, apart so that the bridge's own module is
 about what it does (approvals, cycles, the safe state) rather than what it hears. Malformed
@@ -16,11 +16,11 @@ from collections.abc import Callable
 from typing import Any
 
 from robot_bridge.audit import AuditLog
+from robot_bridge.cycle.held_cups import HeldCups
 from robot_bridge.errors import MessageError
-from robot_bridge.estop import obeyed
-from robot_bridge.held_cups import HeldCups
-from robot_bridge.keys import Keys
-from robot_bridge.messages import ArmState, EStop, ValveState, _load, decode_sample
+from robot_bridge.network.estop import obeyed
+from robot_bridge.protocol.keys import Keys
+from robot_bridge.protocol.messages import ArmState, EStop, ValveState, _load, decode_sample
 
 
 class CellInputs:

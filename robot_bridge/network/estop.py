@@ -3,7 +3,7 @@
 Any identity of the cell may *trigger* an e-stop: an ``estop`` message with ``active`` true on
 ``multicup/<cell>/estop``. Only the bridge may *release* it: the same message with ``active``
 false on ``multicup/<cell>/estop/release``, a key the router lets no other identity publish on
-(:mod:`robot_bridge.cell_acl`). Access control cannot read payloads, hence two keys: on the
+(:mod:`robot_bridge.network.cell_acl`). Access control cannot read payloads, hence two keys: on the
 trigger key ``active`` false is ignored by the controllers and the bridge, and on the release
 key ``active`` true still stops (a stop is never refused).
 
@@ -16,8 +16,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from robot_bridge.keys import Keys
-from robot_bridge.messages import EStop
+from robot_bridge.protocol.keys import Keys
+from robot_bridge.protocol.messages import EStop
 
 
 def estop_publisher(session: Any, key: str) -> Any:

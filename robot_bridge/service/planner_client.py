@@ -1,6 +1,6 @@
-"""The client side of the planner service (:mod:`robot_bridge.planner_service`): ask the cell's
-workers for plans, spread over the live ones (their liveliness tokens), retrying on a timeout
-with the same request id so that none is planned twice."""
+"""The client side of the planner service (:mod:`robot_bridge.service.planner_service`): ask the
+cell's workers for plans, spread over the live ones (their liveliness tokens), retrying on a
+timeout with the same request id so that none is planned twice."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ from typing import Any
 
 from planner import strict_json
 from robot_bridge.errors import BridgeError
-from robot_bridge.keys import Keys
-from robot_bridge.messages import new_id
-from robot_bridge.plan_messages import PlanRequest
+from robot_bridge.protocol.keys import Keys
+from robot_bridge.protocol.messages import new_id
+from robot_bridge.protocol.plan_messages import PlanRequest
 from robot_bridge.sqlite_store import undeclare_all
 
 __all__ = ["PlannerClient"]

@@ -8,10 +8,10 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from planner.result import Grasp
-from robot_bridge.approval import grasp_hash, gripper_mismatch
 from robot_bridge.audit import AuditLog
+from robot_bridge.cycle.approval import grasp_hash, gripper_mismatch
 from robot_bridge.errors import ApprovalError
-from robot_bridge.messages import new_id
+from robot_bridge.protocol.messages import new_id
 
 if TYPE_CHECKING:
     from planner.gripper import Gripper

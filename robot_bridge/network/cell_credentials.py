@@ -5,7 +5,7 @@ folder (by default ``$MULTICUP_STATE_DIR/cells/<cell>``, the cell config's
     <folder>/                      0700
         secrets/<identity>         0600  the identity's password, one line
         router/usrpwd.txt          0600  the router's dictionary: "identity:password" lines
-        router/access_control.json 0600  the router's ACL (robot_bridge/cell_acl.py)
+        router/access_control.json 0600  the router's ACL (robot_bridge/network/cell_acl.py)
 
 Each component reads only its own secret (:meth:`CellCredentials.secret`); the router reads
 the dictionary and the ACL. ``multicup cell init`` writes the folder; the simulated cell's
@@ -25,9 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from robot_bridge.cell_acl import CLIENTS, acl_cells, cell_acl
-from robot_bridge.command_record import default_state_dir
 from robot_bridge.errors import BridgeError
+from robot_bridge.network.cell_acl import CLIENTS, acl_cells, cell_acl
 
 IDENTITIES = (*CLIENTS, "router")
 """Every identity of a cell: the six client components and the router."""
@@ -37,11 +36,6 @@ INIT_HINT = (
     "--dir for another folder), or start the simulated cell (`multicup sim-cell`), whose "
     "router makes them on its first start"
 )
-
-
-def default_credentials_dir(cell: str) -> Path:
-    """``$MULTICUP_STATE_DIR/cells/<cell>``, by default under ``~/.local/state/multicup``."""
-    return default_state_dir() / "cells" / cell
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,8 @@
 """Opening Zenoh sessions the cell's way: loopback by default, no multicast scouting, the
 liveliness lease, TLS from the cell config, and each component's own identity: a client logs in
-with its identity's user/password (:mod:`robot_bridge.cell_credentials`), the router admits only
-the cell's identities and applies the cell's access control (:mod:`robot_bridge.cell_acl`)."""
+with its identity's user/password (:mod:`robot_bridge.network.cell_credentials`), the router
+admits only the cell's identities and applies the cell's access control
+(:mod:`robot_bridge.network.cell_acl`)."""
 
 from __future__ import annotations
 
@@ -10,10 +11,10 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, Literal
 
-from robot_bridge.cell_acl import trusting_routers
 from robot_bridge.cell_config import ZenohSettings
-from robot_bridge.cell_credentials import INIT_HINT, CellCredentials
 from robot_bridge.errors import BridgeError
+from robot_bridge.network.cell_acl import trusting_routers
+from robot_bridge.network.cell_credentials import INIT_HINT, CellCredentials
 
 MODES = ("router", "client")
 
@@ -46,7 +47,7 @@ def zenoh_config(
 ) -> Any:
     """A ``zenoh.Config``: the router listens on ``router_endpoint`` with the cell's dictionary
     and access control (also giving the routers ``trusted_routers``, Zenoh ids, that it
-    connects to everything, :func:`~robot_bridge.cell_acl.trusting_routers`); a client
+    connects to everything, :func:`~robot_bridge.network.cell_acl.trusting_routers`); a client
     connects to it as ``identity``."""
     import zenoh
 

@@ -1,8 +1,8 @@
 """The planner as a service on the cell's Zenoh network: workers answer ``plan_request``
 queries on ``multicup/<cell>/planner/plan`` with a ``plan_reply`` (the schema is in
-:mod:`robot_bridge.plan_messages`, the shared request record in :mod:`robot_bridge.plan_record`;
-their names are re-exported here, as is :class:`PlannerClient` from
-:mod:`robot_bridge.planner_client`).
+:mod:`robot_bridge.protocol.plan_messages`, the shared request record in
+:mod:`robot_bridge.service.plan_record`; their names are re-exported here, as is
+:class:`PlannerClient` from :mod:`robot_bridge.service.planner_client`).
 
 Exactly once: a worker claims a request id in a record shared by the cell's workers (SQLite in
 the state directory) before planning, and stores the reply; a repeat is answered from the
@@ -28,19 +28,19 @@ from typing import Any
 from planner import strict_json
 from robot_bridge.cell_config import CellConfig
 from robot_bridge.errors import MessageError
-from robot_bridge.frames import DepthFrame, FrameError, decode_frame, decode_header
-from robot_bridge.keys import Keys
-from robot_bridge.plan_messages import (
+from robot_bridge.network.zenoh_session import open_session
+from robot_bridge.protocol.frames import DepthFrame, FrameError, decode_frame, decode_header
+from robot_bridge.protocol.keys import Keys
+from robot_bridge.protocol.plan_messages import (
     MAX_GRASPS,
     PlanRequest,
     UnknownFrameError,
     contact_rows,
     error_reply,
 )
-from robot_bridge.plan_record import PlanRecord, record_path
-from robot_bridge.planner_client import PlannerClient
+from robot_bridge.service.plan_record import PlanRecord, record_path
+from robot_bridge.service.planner_client import PlannerClient
 from robot_bridge.sqlite_store import undeclare_all
-from robot_bridge.zenoh_session import open_session
 
 __all__ = [
     "FRAMES_KEPT",
@@ -137,7 +137,7 @@ class PlannerWorker:
         # The newest frame is decoded now, while no request waits for it (0.7 ms of a live
         # request's round trip otherwise); older ones are decoded when asked for.
         try:
-            from robot_bridge.frames import scene_from_frame
+            from robot_bridge.protocol.frames import scene_from_frame
 
             frame = decode_frame(raw)
             ready = (fid, frame, scene_from_frame(frame))
@@ -165,7 +165,7 @@ class PlannerWorker:
     ) -> tuple[DepthFrame, Any]:
         """The frame ``frame_id`` of ``cell`` ("latest": the newest) and its scene; ``pinned``:
         its bytes as held when the request arrived (:meth:`pinned_frame`), if they were."""
-        from robot_bridge.frames import scene_from_frame
+        from robot_bridge.protocol.frames import scene_from_frame
 
         fid = self.latest(cell) if frame_id == "latest" else frame_id
         with self._lock:
@@ -256,7 +256,7 @@ class PlannerWorker:
         try:
             req = PlanRequest.parse(raw)
         except MessageError as exc:
-            from robot_bridge.messages import command_id_of
+            from robot_bridge.protocol.messages import command_id_of
 
             return json.dumps(error_reply(command_id_of(raw), str(exc), self.name))
         end = time.monotonic() + self.wait_s
@@ -292,7 +292,7 @@ class PlannerWorker:
         self, req: PlanRequest, attachment: bytes | None, cell: str, pinned: bytes | None = None
     ) -> dict[str, Any]:
         from planner import MulticupError, plan
-        from robot_bridge.frames import scene_from_frame
+        from robot_bridge.protocol.frames import scene_from_frame
 
         frame_id = req.frame_id
         try:

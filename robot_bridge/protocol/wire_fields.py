@@ -1,4 +1,4 @@
-"""Checks of single fields of a message from the wire (:mod:`robot_bridge.messages`): each
+"""Checks of single fields of a message from the wire (:mod:`robot_bridge.protocol.messages`): each
 takes a value that may be anything at all and returns it checked (exact type, bounded size and
 range), or raises :class:`MessageError` saying where it was, what was found and what was
 expected. ``where`` is the field's path in the message (``arm_cmd.q[2]``).

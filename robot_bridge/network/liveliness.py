@@ -1,12 +1,12 @@
 """Who is up on a cell: the liveliness tokens its controllers and bridge hold
-(``multicup/<cell>/alive/<who>``, :class:`~robot_bridge.keys.Keys`)."""
+(``multicup/<cell>/alive/<who>``, :class:`~robot_bridge.protocol.keys.Keys`)."""
 
 from __future__ import annotations
 
 import time
 from typing import Any
 
-from robot_bridge.keys import Keys
+from robot_bridge.protocol.keys import Keys
 
 
 def wait_alive(
