@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from planner.affordance_net import get_model
+from planner.affordance.learned import get_model
 
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "suction_fcn_demo"
 BUDGET_MS = 60.0
@@ -25,11 +25,11 @@ def frames() -> list[tuple[str, np.ndarray, np.ndarray]]:
     """(name, depth (480, 640) metres, K (3, 3)) of the frames to time."""
     out = []
     if REAL.is_dir():
-        from planner.io import load_suction_fcn
+        from planner.sources.files import load_suction_fcn
 
         s = load_suction_fcn(REAL)
         out.append(("real Suction FCN scene", s.depth, s.K))
-    from planner.scenes.bins import generate_bin
+    from planner.sim.bins import generate_bin
 
     b, _ = generate_bin("boxes", 0)
     out.append(("generated boxes bin (0.55 m)", b.depth, b.K))

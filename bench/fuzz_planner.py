@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from planner.scenes.sensor_faults import DEPTH_FAULTS, with_fault
+from planner.sim.sensor_faults import DEPTH_FAULTS, with_fault
 
 OUTCOMES = ("ok", "project_error", "crash", "hang", "wrong")
 
@@ -359,8 +359,8 @@ def _toml_text(rng: np.random.Generator) -> bytes:
 
 def file_case(rng: np.random.Generator, tmp: Path) -> tuple[str, str]:
     from planner import Gripper, MulticupError, Scene, load_config
-    from planner.io import load_suction_fcn, read_png
-    from planner.scene_sources import read_upload
+    from planner.sources.files import load_suction_fcn, read_png
+    from planner.sources.resolve import read_upload
 
     kind = str(rng.choice(["npz", "toml_gripper", "toml_config", "png", "suction_fcn", "upload"]))
     try:
@@ -401,7 +401,7 @@ def _suction_fcn_folder(rng: np.random.Generator, root: Path) -> Path:
     import h5py
     from PIL import Image
 
-    from planner.io import SUCTION_FCN_FILES
+    from planner.sources.files import SUCTION_FCN_FILES
 
     root.mkdir(exist_ok=True)
     h, w = 24, 32

@@ -35,10 +35,10 @@ def worker(path: str, conn: Any) -> None:
 
     import planner
     from planner import Gripper, PlannerConfig, plan
-    from planner.io import load_suction_fcn
-    from planner.scene_sources import resolve_scene
-    from planner.scenes import builtin_scene
-    from planner.scenes.bins import generate_bin
+    from planner.sim.bins import generate_bin
+    from planner.sim.builtin import builtin_scene
+    from planner.sources.files import load_suction_fcn
+    from planner.sources.resolve import resolve_scene
 
     scenes = {
         "real": load_suction_fcn(REAL),
@@ -75,7 +75,7 @@ def main() -> int:
         ("make-run boxes", "array_4x4"),
     ]
     for case in cases:
-        for pipe in pipes.values():  # warm-up: compiled kernels, caches
+        for pipe in pipes.values():  # warm-up: compiled loops, caches
             pipe.send(case)
             pipe.recv()
         res: dict[str, list[tuple[float, float, float]]] = {"base": [], "this": []}

@@ -19,7 +19,7 @@ import numpy as np
 from planner import Gripper, PlannerConfig, PlanResult, Scene, plan
 from planner.errors import MulticupError
 from planner.result import StageTrace
-from planner.scene_sources import resolve_scene
+from planner.sources.resolve import resolve_scene
 
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "suction_fcn_demo"
 

@@ -30,8 +30,8 @@ SCENES = ("real", "bin 0.8 m", "bin 0.55 m")
 
 
 def load(scene: str, seed: int) -> Any:
-    from planner.io import load_suction_fcn
-    from planner.scenes.bins import generate_bin
+    from planner.sim.bins import generate_bin
+    from planner.sources.files import load_suction_fcn
 
     if scene == "real":
         return load_suction_fcn(REAL)

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from planner.short_axes import column_bounds
+from planner.compute.short_axes import column_bounds
 
 AFFORDANCE_STOPS = np.array([[30, 40, 110], [40, 170, 220], [250, 220, 60], [220, 40, 30]], float)
 SEAL_STOPS = np.array([[220, 40, 30], [245, 200, 40], [40, 200, 90]], float)
@@ -43,7 +43,7 @@ def most_cups_per_cell(cells: np.ndarray, counts: np.ndarray) -> tuple[np.ndarra
         return np.zeros((0, 3), np.int64), np.zeros(0, np.int64)
     lo, hi = column_bounds(cells)
     span = hi - lo + 1
-    # Column by column (planner/short_axes.py): the (C, 3) broadcasts took 6x as long.
+    # Column by column (planner/compute/short_axes.py): the (C, 3) broadcasts took 6x as long.
     key = ((cells[:, 0] - lo[0]) * span[1] + (cells[:, 1] - lo[1])) * span[2] + (
         cells[:, 2] - lo[2]
     )

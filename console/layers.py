@@ -26,8 +26,8 @@ from console.geometry import (
     wxyz,
 )
 from planner import Gripper, PlanResult, Scene
-from planner.normal_check import cup_centers
-from planner.points import point_map
+from planner.geometry.camera import point_map
+from planner.stages.normal_check import cup_centers
 from robot_bridge.cell_config import CellConfig
 
 __all__ = [

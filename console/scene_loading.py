@@ -7,10 +7,10 @@ from typing import Any
 import numpy as np
 
 from planner import Scene
-from planner.clustering import Clusters
 from planner.result import Grasp
-from planner.scene_sources import GENERATED_PREFIX, parse_generated, resolve_scene
-from planner.scenes.editing import remove_picked
+from planner.sim.editing import remove_picked
+from planner.sources.resolve import GENERATED_PREFIX, parse_generated, resolve_scene
+from planner.stages.clustering import Clusters
 
 GENERATED_CAMERA_HEIGHT = 0.8
 """The default cell's camera hangs 0.8 m above its tote floor."""
@@ -20,7 +20,7 @@ def load_source(source: str) -> tuple[Scene, Any]:
     """The scene, and for ``generated:SET[:SEED]`` the MuJoCo bin behind it (else None), so
     that picked objects can leave the bin and the rest resettle."""
     if source.startswith(GENERATED_PREFIX):
-        from planner.scenes.bins import generate_bin
+        from planner.sim.bins import generate_bin
 
         obj_set, seed = parse_generated(source)
         return generate_bin(obj_set, seed, camera_height=GENERATED_CAMERA_HEIGHT)
@@ -35,8 +35,8 @@ def scene_after_pick(
     other scenes lose the picked objects' pixels (``clusters`` say which are whose)."""
     if bin_sim is None:
         return remove_picked(scene, grasp, clusters)
-    from planner.scenes.bins import render_bin
-    from planner.scenes.editing import objects_under_cups
+    from planner.sim.bins import render_bin
+    from planner.sim.editing import objects_under_cups
 
     ids = np.asarray(scene.truth["object_id"])
     picked = sorted({int(k) - 1 for k in np.unique(ids[objects_under_cups(scene, grasp)]) if k > 0})

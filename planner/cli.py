@@ -14,19 +14,15 @@ from pathlib import Path
 
 import numpy as np
 
+from planner._moved import moved_names
 from planner.config import PlannerConfig, load_config
 from planner.errors import MulticupError
 from planner.gripper import Gripper
-from planner.pipeline import plan
+from planner.pipeline.run import plan
 from planner.result import PlanResult
 from planner.scene import Scene
-from planner.scene_folder import load_scene_folder
-from planner.scene_sources import (  # re-exported: console/app.py imports them from here
-    BUILTIN_PREFIX,
-    GENERATED_PREFIX,
-    parse_generated,
-    resolve_scene,
-)
+from planner.sources.folder import load_scene_folder
+from planner.sources.resolve import resolve_scene
 
 
 def _fmt_vec(v: np.ndarray, digits: int = 4) -> str:
@@ -175,7 +171,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     )
     at.add_argument(
         "--targets",
-        choices=["seal", "suction"],  # planner.affordance_data.TARGETS, not imported at start
+        choices=["seal", "suction"],  # planner.learn.data.TARGETS, not imported at start
         default="seal",
         help="learn the seal map, or SuctionNet-1Billion's suction score (seal x wrench)",
     )
@@ -193,13 +189,13 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
 def _cmd_affordance_train(args: argparse.Namespace) -> int:
     # torch is imported only when a learned-affordance command runs.
-    from planner.affordance_train import cmd_train
+    from planner.learn.train import cmd_train
 
     return cmd_train(args)
 
 
 def _cmd_affordance_eval(args: argparse.Namespace) -> int:
-    from planner.affordance_eval import cmd_eval
+    from planner.learn.evaluate import cmd_eval
 
     return cmd_eval(args)
 
@@ -224,7 +220,7 @@ def _affordance_arg(*fixed: str) -> Callable[[str], str]:
 def _cmd_generate(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from planner.scenes.bins import generate_bin
+    from planner.sim.bins import generate_bin
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -238,8 +234,8 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from planner.evaluation import evaluate_scenes, summarize, write_tables
-    from planner.io import load_suction_fcn
+    from planner.sim.evaluation import evaluate_scenes, summarize, write_tables
+    from planner.sources.files import load_suction_fcn
 
     folder = Path(args.scenes)
     config = load_config(args.config) if args.config else PlannerConfig()
@@ -248,7 +244,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     else:
         scenes = load_scene_folder(folder)
     summaries, cups = [], {}
-    from planner.scene_sources import apply_affordance
+    from planner.scene import apply_affordance
 
     for name in args.gripper:
         gripper = Gripper.load(name)
@@ -270,7 +266,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 def _cmd_experiment(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from planner.experiment import report, run_trial
+    from planner.sim.experiment import report, run_trial
 
     gripper = Gripper.load(args.gripper)
     config = load_config(args.config) if args.config else PlannerConfig()
@@ -342,15 +338,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 __all__ = [
-    "BUILTIN_PREFIX",
-    "GENERATED_PREFIX",
     "build_parser",
     "main",
-    "parse_generated",
-    "resolve_scene",
     "run",
     "summary",
 ]
+
+# The scene sources this module re-exported, for one release (planner/_moved.py).
+__getattr__ = moved_names(__name__)
 
 
 if __name__ == "__main__":

@@ -87,7 +87,7 @@ class PlannerConfig:
         max_memory_bytes: the planner refuses work that would need more than this.
         mode: "hybrid" (multiple cups first, single cup when none: the paper's planner) or
             "single" (the single-cup planner only, for comparisons).
-        contact: run the contact stage (beyond the paper; planner/contact.py): refine each
+        contact: run the contact stage (beyond the paper; planner/contact/stage.py): refine each
             candidate's approach onto the observed surface under its cups, set the TCP depth
             at the contact, and drop cups or candidates whose seal estimate, stroke or
             clearance cylinder fails; the single-cup fallback is checked the same way.
@@ -97,7 +97,7 @@ class PlannerConfig:
             refined approach.
         contact_max_roughness: largest RMS, metres, of the surface under a cup off its plane.
         contact_min_seal: least seal estimate of a cup that stays on: the seal judge's score
-            (planner/seal_math.py) of the lip deformation and fit that a quadratic fit of the
+            (planner/geometry/seal.py) of the lip deformation and fit that a quadratic fit of the
             observed surface asks for (the judge's own threshold is 0.5).
         contact_keep: survivors after which the stage stops examining candidates (it takes
             them in ranked order, each object combination in turn).

@@ -9,8 +9,8 @@ from typing import Any, Literal
 
 import numpy as np
 
+from planner.compute.short_axes import lengths
 from planner.gripper import Gripper
-from planner.short_axes import lengths
 
 GraspKind = Literal["multi", "single"]
 

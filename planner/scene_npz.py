@@ -22,6 +22,7 @@ import numpy as np
 from numpy.lib import format as npy_format
 
 from planner.errors import InputFileError
+from planner.geometry.validation import MAX_PIXELS
 
 MAX_NPZ_BYTES = 1 << 30
 """Largest total of a scene file's arrays once inflated (1 GiB): a 4096 x 4096 scene with its
@@ -131,10 +132,8 @@ def check_scene_npz(path: Path, max_bytes: int = MAX_NPZ_BYTES) -> dict[str, Arr
     """The headers of a scene ``.npz`` (see :func:`read_headers`), refused unless they are
     :meth:`~planner.scene.Scene.save`'s layout: depth, K and affordance, optionally color,
     T_world_camera, name and truth_*; depth (H, W) with H * W at most
-    :data:`planner.scene.MAX_PIXELS`, affordance (H, W), color (H, W, 3), K (3, 3),
+    :data:`planner.geometry.validation.MAX_PIXELS`, affordance (H, W), color (H, W, 3), K (3, 3),
     T_world_camera (4, 4), all numbers; name one string; truth_* numbers or strings."""
-    from planner.scene import MAX_PIXELS
-
     where = f"scene file {str(path)!r}"
     headers = read_headers(path, max_bytes)
     unknown = sorted(k for k in headers if k not in _ARRAYS and not k.startswith("truth_"))

@@ -11,7 +11,7 @@ import sys
 import numpy as np
 from PIL import Image
 
-from planner.scenes.bins import generate_bin
+from planner.sim.bins import generate_bin
 
 
 def main() -> int:

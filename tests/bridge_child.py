@@ -8,7 +8,7 @@ import sys
 from dataclasses import replace
 
 from planner import Gripper, PlannerConfig, plan
-from planner.scenes import builtin_scene
+from planner.sim.builtin import builtin_scene
 from robot_bridge.audit import AuditLog
 from robot_bridge.bridge import Bridge
 from robot_bridge.cell_config import CellConfig

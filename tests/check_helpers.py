@@ -1,4 +1,4 @@
-"""Comparing two normal checks (planner/normal_check.py ``CheckedCandidates``)."""
+"""Comparing two normal checks (planner/stages/normal_check.py ``CheckedCandidates``)."""
 
 from typing import Any
 

@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 
 from planner import Gripper, Scene
-from planner.io import load_suction_fcn
-from planner.scenes import builtin_scene
+from planner.sim.builtin import builtin_scene
+from planner.sources.files import load_suction_fcn
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("MULTICUP_SHARED", REPO.parent / "shared"))

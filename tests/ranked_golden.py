@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from planner import Gripper, PlannerConfig, PlanResult, plan
-from planner.io import load_suction_fcn
+from planner.sources.files import load_suction_fcn
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "suction_fcn_demo"
 GOLDEN = Path(__file__).resolve().parent / "data" / "ranked_real_scene.json"

@@ -1,8 +1,8 @@
 import numpy as np
 
 from planner import Scene
-from planner.affordance import analytic_affordance
-from planner.scenes import Box, Sphere, render
+from planner.affordance.analytic import analytic_affordance
+from planner.sim.primitives import Box, Sphere, render
 
 
 def test_flat_tops_seal_edges_and_curves_do_not() -> None:
@@ -67,8 +67,8 @@ def test_core_does_not_import_the_simulation() -> None:
     import sys
 
     code = (
-        "import sys, planner, planner.affordance, planner.seal_math, planner.scene;"
-        "print(sorted(m for m in sys.modules if m.startswith('planner.scenes')))"
+        "import sys, planner, planner.affordance.analytic, planner.geometry.seal, planner.scene;"
+        "print(sorted(m for m in sys.modules if m.startswith('planner.sim')))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from planner.affordance_net import (
+from planner.affordance.learned import (
     DEFAULT_MODEL_PATH,
     AffordanceNet,
     NetConfig,
@@ -20,16 +20,12 @@ from planner.affordance_net import (
     load_model,
     save_model,
 )
-from planner.affordance_train import (
-    Sample,
-    TrainConfig,
-    make_batch,
-    masked_bce,
-    train,
-)
 from planner.cli import main as cli_main
 from planner.errors import InputFileError
-from planner.scenes.bins import generate_bin
+from planner.learn.augment import make_batch
+from planner.learn.data import Sample
+from planner.learn.train import TrainConfig, masked_bce, train
+from planner.sim.bins import generate_bin
 
 CARD = Path(__file__).resolve().parents[1] / "docs" / "affordance-model-card.md"
 MARGIN = 0.15
@@ -70,7 +66,7 @@ def test_training_resumes_where_it_stopped(
     full = train([tiny_bin], tmp_path / "full.pt", cfg, progress=False, threads=1)
     assert full.resumed_from == 0
 
-    import planner.affordance_train as at
+    import planner.learn.train as at
 
     calls = {"n": 0}
     real = at.random_crops
@@ -100,7 +96,7 @@ def _card_figure() -> float:
 
 
 def test_shipped_model_keeps_its_card_precision() -> None:
-    from planner.affordance_eval import judge_points, precision_at, top_points
+    from planner.learn.topk import judge_points, precision_at, top_points
 
     model = default_model()
     assert model.path == str(DEFAULT_MODEL_PATH)
@@ -158,7 +154,7 @@ def test_cli_learned_affordance(tmp_path: Path, capsys: pytest.CaptureFixture[st
 def test_every_compared_map_gets_only_the_depth_and_pose() -> None:
     """The side-by-side table compares maps on the planner's input: wiping the scene's truth
     changes none of them; only the labelled reference row uses the true object mask."""
-    from planner.affordance_topk import MAP_NAMES, scene_maps
+    from planner.learn.topk import MAP_NAMES, scene_maps
 
     scene, _ = generate_bin("boxes", 5, n_objects=4, width=160, height=120)
     maps = scene_maps(scene)

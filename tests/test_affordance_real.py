@@ -1,11 +1,11 @@
-"""The learned map's agreement with Suction FCN on the real scene (planner/affordance_real.py)."""
+"""The learned map's agreement with Suction FCN on the real scene (planner/learn/real.py)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from planner import Scene
-from planner.affordance_real import FCN_THRESHOLD, grasp_in_fcn, real_scene_agreement
+from planner.learn.real import FCN_THRESHOLD, grasp_in_fcn, real_scene_agreement
 
 
 def test_the_fcn_map_agrees_with_itself_and_its_complement_does_not(real_scene: Scene) -> None:

@@ -6,15 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner.background import support_mask
-from planner.points import point_map
-from planner.scene import Scene
-from planner.scene_sources import apply_affordance
+from planner.affordance.background import support_mask
+from planner.geometry.camera import point_map
+from planner.scene import Scene, apply_affordance
 
 
 @pytest.fixture(scope="module")
 def bins() -> list[Scene]:
-    from planner.scenes.bins import generate_bin
+    from planner.sim.bins import generate_bin
 
     return [
         generate_bin(s, seed, width=320, height=240, n_objects=9)[0]
@@ -79,7 +78,7 @@ def test_learned_map_loses_the_floor_too(bins: list[Scene]) -> None:
 def test_a_frame_always_gets_the_same_mask(bins: list[Scene]) -> None:
     """Open3D's RANSAC runs in parallel threads; the refit makes the answer the same each call
     (it had differed in a few border pixels, on this small bin from the second call on)."""
-    from planner.scenes.bins import generate_bin
+    from planner.sim.bins import generate_bin
 
     small, _ = generate_bin("boxes", 5, n_objects=4, width=160, height=120)
     for s in [small, *bins]:

@@ -8,15 +8,16 @@ import numpy as np
 import pytest
 
 from planner import Gripper, PlannerConfig, plan
-from planner.evaluation import evaluate_grasp, evaluate_scenes, summarize, write_tables
-from planner.experiment import lifted_objects, report, run_trial
-from planner.points import point_map
+from planner.geometry.camera import point_map
 from planner.result import Grasp
 from planner.scene import Scene
-from planner.scenes.bins import Tote, generate_bin, render_bin, sample_items
-from planner.scenes.raycast import cast
-from planner.scenes.seal_judge import SealJudge, all_sealed
-from planner.scenes.truth_meshes import camera_frame_meshes
+from planner.sim.bin_items import Tote, sample_items
+from planner.sim.bins import generate_bin, render_bin
+from planner.sim.evaluation import evaluate_grasp, evaluate_scenes, summarize, write_tables
+from planner.sim.experiment import lifted_objects, report, run_trial
+from planner.sim.raycast import cast
+from planner.sim.seal_judge import SealJudge, all_sealed
+from planner.sim.truth_meshes import camera_frame_meshes
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ from bridge_helpers import fast_cell
 from child_process import spawn
 
 from planner import Gripper, PlannerConfig, plan
-from planner.scenes import builtin_scene
+from planner.sim.builtin import builtin_scene
 from robot_bridge.audit import AuditLog
 from robot_bridge.bridge import Bridge
 from robot_bridge.errors import BridgeError

@@ -1,8 +1,8 @@
 import numpy as np
 
 from planner import PlannerConfig, Scene
-from planner.clustering import cluster_points
-from planner.points import affordable_points
+from planner.stages.clustering import cluster_points
+from planner.stages.points import affordable_points
 
 
 def test_two_boxes_make_two_clusters(scenes: dict[str, Scene]) -> None:
@@ -63,7 +63,7 @@ def test_pixel_components_number_components_as_scipy_does() -> None:
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    from planner.compiled_clusters import pixel_components
+    from planner.stages.clustering_loops import pixel_components
 
     for seed in range(5):
         rng = np.random.default_rng(seed)
@@ -89,7 +89,7 @@ def test_pixel_components_number_components_as_scipy_does() -> None:
 def test_node_and_cluster_images_are_the_numpy_scatters() -> None:
     """The compiled node image and label/distance images against numpy's fill and scatter:
     random pixels in row-major order (as the points stage lists them), noise labels left out."""
-    from planner.compiled_clusters import cluster_images, pixel_nodes
+    from planner.stages.clustering_loops import cluster_images, pixel_nodes
 
     for seed in range(5):
         rng = np.random.default_rng(seed)

@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from planner import Gripper, PlannerConfig, Scene, plan
-from planner.clustering import cluster_points
-from planner.contact import ContactParams, ContactView, DiscFit, cylinder_hits, fit_discs
-from planner.orientations import rotation
-from planner.points import affordable_points
+from planner.contact.cylinder import cylinder_hits
+from planner.contact.surface import ContactParams, ContactView, DiscFit, fit_discs
+from planner.stages.clustering import cluster_points
+from planner.stages.orientations import rotation
+from planner.stages.points import affordable_points
 
 
 def view_of(scene: Scene) -> ContactView:

@@ -19,7 +19,7 @@ from console.control import ControlError
 from console.logins import Logins
 from console.operator_session import LOCAL
 from planner import MulticupError
-from planner.scenes import builtin_scene
+from planner.sim.builtin import builtin_scene
 
 
 @pytest.fixture(scope="module")

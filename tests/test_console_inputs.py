@@ -22,7 +22,7 @@ from bridge_helpers import fast_cell, free_port
 from console.gui_values import GuiValueError
 from console.logins import Logins
 from console.operator_session import LOCAL
-from planner.scenes import builtin_scene
+from planner.sim.builtin import builtin_scene
 
 HOLDER, WATCHER = 7, 8
 CAP = 2 * 2**20

@@ -13,21 +13,15 @@ import numpy as np
 import pytest
 
 from planner import Gripper, PlannerConfig, Scene, plan
-from planner.clustering import cluster_points
-from planner.contact import (
-    REASONS,
-    ContactParams,
-    ContactView,
-    check_contacts,
-    check_goals,
-    fit_discs,
-    observe,
-    params_from,
-)
-from planner.points import affordable_points, point_map
-from planner.ranking import evaluate
-from planner.scenes import Box, render
-from planner.scenes.primitives import intrinsics
+from planner.contact.check import check_contacts
+from planner.contact.stage import params_from
+from planner.contact.surface import REASONS, ContactParams, ContactView, fit_discs, observe
+from planner.geometry.camera import point_map
+from planner.sim.primitives import Box, intrinsics, render
+from planner.single_cup.goals import check_goals
+from planner.stages.clustering import cluster_points
+from planner.stages.points import affordable_points
+from planner.stages.ranking import evaluate
 
 FLOOR = 0.8
 K = intrinsics(640, 480)
@@ -228,7 +222,7 @@ def test_n_obj_counts_the_clusters_under_the_discs(two_cup: Gripper) -> None:
 
 def test_n_obj_from_discs_not_centres(two_cup: Gripper) -> None:
     """A cup whose centre pixel is unlabelled (a hole in the mask) still holds its object."""
-    from planner.clustering import Clusters
+    from planner.stages.clustering import Clusters
 
     depth = plane_depth(np.array([0.0, 0.0, -1.0]), np.array([0.0, 0.0, 0.6]))
     pm = point_map(depth, K)
@@ -273,12 +267,12 @@ def test_the_contact_stage_answers_the_same_on_the_rows_it_can_reach(
     monkeypatch: pytest.MonkeyPatch, real_scene: Scene, two_cup: Gripper
 ) -> None:
     """The ranking stage hands the contact stage only its head and contact_max_candidates
-    rows beyond (planner/contact_order.py rows_reached): the same survivors and counts as the
+    rows beyond (planner/contact/order.py rows_reached): the same survivors and counts as the
     whole ranked list, with a head of 200 rows so that the cut falls inside the real list."""
     import dataclasses
 
-    import planner.contact as contact_mod
-    import planner.contact_order as order_mod
+    import planner.contact.order as order_mod
+    import planner.contact.stage as contact_mod
 
     monkeypatch.setattr(contact_mod, "INTERLEAVE_ROWS", 200)
     monkeypatch.setattr(order_mod, "INTERLEAVE_ROWS", 200)
@@ -327,7 +321,7 @@ def test_one_surface_split_into_two_clusters_is_one_object(two_cup: Gripper) -> 
     """Two cups on one plane with different labels: one object when the surface between them
     is continuous (an affordance dip) or a higher object lies across it; two when a gap shows
     the lower surface behind, or no readings over more than a few millimetres."""
-    from planner.contact import merge_split_surfaces
+    from planner.contact.seams import merge_split_surfaces
 
     base = plane_depth(np.array([0.0, 0.0, -1.0]), np.array([0.0, 0.0, 0.6]))
     x = point_map(base, K)[..., 0]
@@ -371,7 +365,7 @@ def test_curvature_counts_in_the_seal_estimate(two_cup: Gripper) -> None:
 def test_observe_is_the_back_projection_of_the_pixel_each_point_projects_to() -> None:
     """The compiled look-up against the pinhole model, point by point: off the image, behind
     the camera and on pixels without a reading it gives NaN and label 0."""
-    from planner.points import backproject
+    from planner.geometry.camera import backproject
 
     rng = np.random.default_rng(2)
     depth = rng.uniform(0.5, 1.0, (48, 64)).astype(np.float32)
@@ -401,7 +395,7 @@ def test_a_crease_joins_one_object_and_a_step_splits_two(two_cup: Gripper) -> No
     """Two cups with different cluster labels: on two faces of one roof-shaped object, 8 deg
     each way (continuous, off square, so not one plane), they hold one object; across a 6 mm
     step between two flat tops, two."""
-    from planner.contact import merge_split_surfaces
+    from planner.contact.seams import merge_split_surfaces
 
     t = math.radians(8.0)
     left = plane_depth(np.array([-math.sin(t), 0.0, -math.cos(t)]), np.array([0.0, 0.0, 0.6]))

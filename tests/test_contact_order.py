@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.contact import fallback_goals, interleaved_order
+from planner.contact.order import interleaved_order
+from planner.single_cup.goals import fallback_goals
 
 
 def test_interleaved_order_gives_each_object_set_a_turn() -> None:

@@ -7,10 +7,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from planner import Gripper, PlannerConfig, ResourceLimitError, Scene, plan
-from planner.engines import Candidates, dense_candidates, sparse_candidates
-from planner.kernels import half_size, kernel_offsets
-from planner.orientations import rotation
-from planner.voxel_grid import VoxelGrid
+from planner.stages.engines import Candidates, dense_candidates, sparse_candidates
+from planner.stages.kernels import half_size, kernel_offsets
+from planner.stages.orientations import rotation
+from planner.stages.voxel_grid import VoxelGrid
 
 
 def grid_from(occupied: np.ndarray, shape: tuple[int, int, int], voxel: float) -> VoxelGrid:
@@ -204,10 +204,10 @@ def test_the_dense_table_and_the_sorted_keys_find_the_same_hits(
     """The engine looks cells up in a dense occupancy table (for 16 cups every cup at once,
     branch-free) or, for a grid too large for one, by binary search in the occupied cells'
     keys (cup by cup, stopping early): the same hits in the same order, on the real scene."""
-    import planner.engines as engines
-    from planner.orientations import sample_orientations
-    from planner.points import affordable_points
-    from planner.voxel_grid import voxelize
+    import planner.stages.engines as engines
+    from planner.stages.orientations import sample_orientations
+    from planner.stages.points import affordable_points
+    from planner.stages.voxel_grid import voxelize
 
     cfg = PlannerConfig()
     g = Gripper.load(name)
@@ -233,10 +233,10 @@ def test_the_dense_table_and_the_sorted_keys_find_the_same_hits(
 def test_the_scatter_search_finds_the_look_ups_hits(
     n_cups, min_cups, n_orient, density, seed
 ) -> None:  # type: ignore[no-untyped-def]
-    """planner/compiled_scatter.py against planner/compiled.py's look-ups on random cells and
-    cup layouts (cups that share a cell included): the same hits, masks and order."""
-    from planner.compiled import anchored_hits
-    from planner.compiled_scatter import scatter_hits
+    """planner/stages/scatter_loops.py against planner/stages/engines_loops.py's look-ups on random
+    cells and cup layouts (cups that share a cell included): the same hits, masks and order."""
+    from planner.stages.engines_loops import anchored_hits
+    from planner.stages.scatter_loops import scatter_hits
 
     rng = np.random.default_rng(seed)
     h = 3

@@ -7,11 +7,11 @@ import pytest
 from grasp_helpers import two_cup_grasp
 
 from planner import Gripper, PlannerConfig
-from planner.evaluation import evaluate_grasp, evaluate_scenes, summarize
-from planner.points import backproject
+from planner.geometry.camera import backproject
 from planner.result import Grasp
 from planner.scene import Scene
-from planner.scenes.bins import generate_bin
+from planner.sim.bins import generate_bin
+from planner.sim.evaluation import evaluate_grasp, evaluate_scenes, summarize
 
 
 @pytest.fixture(scope="module")

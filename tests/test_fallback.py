@@ -1,7 +1,7 @@
 import numpy as np
 
-from planner.fallback import pose_distance_cost, single_cup
 from planner.result import rotation_angle
+from planner.single_cup.poses import pose_distance_cost, single_cup
 
 CUPS = np.array([[0.025, 0, 0], [-0.025, 0, 0]])
 

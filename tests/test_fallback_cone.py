@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from planner import Gripper, PlannerConfig, plan
-from planner.fallback import within_cone
-from planner.points import point_map
+from planner.geometry.camera import point_map
 from planner.scene import Scene
+from planner.single_cup.poses import within_cone
 
 K = np.array([[500.0, 0.0, 99.5], [0.0, 500.0, 99.5], [0.0, 0.0, 1.0]])
 

@@ -27,9 +27,9 @@ from planner import (
     load_config,
     plan,
 )
-from planner.io import read_png
-from planner.scene_sources import read_upload
-from planner.scenes.sensor_faults import with_fault
+from planner.sim.sensor_faults import with_fault
+from planner.sources.files import read_png
+from planner.sources.resolve import read_upload
 
 settings.register_profile(
     "planner-fuzz",

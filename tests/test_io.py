@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from planner import InputFileError, Scene
-from planner.io import SUCTION_FCN_FILES, load_scene, load_suction_fcn, read_png
+from planner.sources.files import SUCTION_FCN_FILES, load_scene, load_suction_fcn, read_png
 
 
 def test_real_scene_layout(real_scene: Scene, real_dir: Path) -> None:
@@ -56,7 +56,7 @@ def test_missing_folder_and_files(tmp_path: Path, real_dir: Path) -> None:
 def test_graspnet_style_png_in_millimetres(tmp_path: Path) -> None:
     from PIL import Image
 
-    from planner.io import load_graspnet
+    from planner.sources.files import load_graspnet
 
     mm = np.full((48, 64), 700, np.uint16)
     mm[10:20, 10:20] = 650

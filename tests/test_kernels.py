@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from planner import Gripper, GripperError, PlannerConfig
-from planner.engines import decode_decimal
-from planner.kernels import check_encodable, decimal_kernels, half_size, kernel_offsets
+from planner.stages.engines import decode_decimal
+from planner.stages.kernels import check_encodable, decimal_kernels, half_size, kernel_offsets
 
 
 def test_half_size_and_offsets(two_cup: Gripper) -> None:

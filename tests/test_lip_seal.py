@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from planner.points import backproject, point_map
-from planner.scenes.lip_seal import lip_seal_map
+from planner.geometry.camera import backproject, point_map
+from planner.sim.lip_seal import lip_seal_map
 
 K = np.array([[616.5, 0.0, 319.5], [0.0, 616.5, 239.5], [0.0, 0.0, 1.0]])
 H, W = 480, 640
@@ -86,8 +86,8 @@ def test_map_agrees_with_the_judge_on_a_generated_bin() -> None:
     """At random object pixels of a generated fruit bin, approached along the true normal: the
     map calls a pixel sealing (> 0.5) only where the judge's lip verdict seals too, and agrees
     with it at most pixels (the cylinder, which the map leaves to the planner, set aside)."""
-    from planner.scenes.bins import generate_bin
-    from planner.scenes.seal_judge import SealJudge
+    from planner.sim.bins import generate_bin
+    from planner.sim.seal_judge import SealJudge
 
     scene, _ = generate_bin("fruits", 4, width=320, height=240, n_objects=10)
     t = scene.truth

@@ -1,15 +1,15 @@
-"""The normal check's bound (planner/normal_bound.py): never rules out a cup that could pass,
+"""The normal check's bound (planner/stages/normal_bound.py): never rules out a cup that could pass,
 rules out cups on faces tilted away, and leaves the check's answers as they are."""
 
 import numpy as np
 from check_helpers import same_check
 from scipy.spatial import cKDTree
 
-from planner.compiled_bound import may_pass
-from planner.engines import Candidates
-from planner.normal_bound import normal_bound
-from planner.normal_check import NormalRule, bin_points, check_normals, check_normals_binned
-from planner.orientations import rotation
+from planner.stages.engines import Candidates
+from planner.stages.normal_bound import normal_bound
+from planner.stages.normal_bound_loops import may_pass
+from planner.stages.normal_check import NormalRule, bin_points, check_normals, check_normals_binned
+from planner.stages.orientations import rotation
 
 
 def _random_cloud(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -100,7 +100,7 @@ def test_the_check_with_the_bound_answers_the_same_on_a_generated_bin() -> None:
     """A boxes bin, where most hits sit on faces tilted away: the bound rules out most cups,
     and the survivors, contacts, verdicts and counts are those of the check without it."""
     from planner import Gripper, PlannerConfig, plan
-    from planner.scenes.bins import generate_bin
+    from planner.sim.bins import generate_bin
 
     scene = generate_bin("boxes", 5, camera_height=0.8)[0]
     g = Gripper.load("two_cup")

@@ -4,8 +4,8 @@ import numpy as np
 from check_helpers import same_check
 from scipy.spatial import cKDTree
 
-from planner.engines import Candidates
-from planner.normal_check import NormalRule, check_normals, cup_centers
+from planner.stages.engines import Candidates
+from planner.stages.normal_check import NormalRule, check_normals, cup_centers
 
 
 def setup() -> tuple[Candidates, np.ndarray, np.ndarray, cKDTree, np.ndarray]:
@@ -51,7 +51,7 @@ def test_a_check_in_chunks_is_the_check_of_the_whole(real_scene) -> None:  # typ
     """The pipeline checks many-cup hits in chunks (bounded memory): the merged verdicts,
     survivors, contacts and counts are those of one check over all hits, in both modes."""
     from planner import Gripper, PlannerConfig, plan
-    from planner.normal_check import merge_checked
+    from planner.stages.normal_check import merge_checked
 
     g = Gripper.load("four_cup")
     r = plan(real_scene, g, PlannerConfig(contact=False))
@@ -76,7 +76,7 @@ def test_a_check_in_chunks_is_the_check_of_the_whole(real_scene) -> None:  # typ
 
 def test_the_compiled_check_answers_as_the_kd_tree_on_the_real_scene(real_scene) -> None:  # type: ignore[no-untyped-def]
     from planner import Gripper, PlannerConfig, plan
-    from planner.normal_check import bin_points, check_normals_binned
+    from planner.stages.normal_check import bin_points, check_normals_binned
 
     g = Gripper.load("four_cup")
     r = plan(real_scene, g, PlannerConfig(contact=False))
@@ -103,8 +103,8 @@ def test_the_compiled_check_answers_as_the_kd_tree_on_the_real_scene(real_scene)
 
 def test_the_compiled_check_answers_as_the_kd_tree_on_random_clouds() -> None:
     """Random clouds and candidates around them, several tolerances, both modes."""
-    from planner.normal_check import bin_points, check_normals_binned
-    from planner.orientations import rotation
+    from planner.stages.normal_check import bin_points, check_normals_binned
+    from planner.stages.orientations import rotation
 
     for seed in range(6):
         rng = np.random.default_rng(seed)
@@ -137,15 +137,15 @@ def test_the_compiled_check_answers_as_the_kd_tree_on_random_clouds() -> None:
 
 
 def test_points_too_widely_spread_to_bin_are_left_to_the_kd_tree() -> None:
-    from planner.normal_check import bin_points
+    from planner.stages.normal_check import bin_points
 
     pts = np.array([[0.0, 0, 0.5], [5000.0, 5000.0, 5000.0]])
     assert bin_points(pts, 0.001) is None
 
 
 def test_the_compiled_check_on_a_dense_cloud_bins_finer_and_answers_the_same() -> None:
-    from planner import normal_check
-    from planner.normal_check import bin_points, check_normals_binned
+    from planner.stages import normal_check
+    from planner.stages.normal_check import bin_points, check_normals_binned
 
     rng = np.random.default_rng(11)
     pts = rng.uniform(-0.01, 0.01, (20000, 3))
@@ -179,8 +179,8 @@ def test_the_compiled_check_breaks_exact_ties_by_the_lower_point_index() -> None
     exact and ties are everywhere (repeated points, centres midway between points, across
     cubes): the vectorised scan must pick the lowest-index nearest point, as a brute force
     with np.argmin does, and judge its normal, over runs of every length."""
-    from planner import normal_check
-    from planner.normal_check import bin_points, check_normals_binned
+    from planner.stages import normal_check
+    from planner.stages.normal_check import bin_points, check_normals_binned
 
     u = 2.0**-9
     rng = np.random.default_rng(5)

@@ -475,7 +475,7 @@ def test_a_failed_plan_blocks_approval_until_a_plan_succeeds(made: Rig) -> None:
 def test_the_map_chosen_at_start_is_planned_and_joins_the_choices(
     cell: CellConfig, reach: Any, tmp_path: Any
 ) -> None:
-    from planner.affordance_net import DEFAULT_MODEL_PATH
+    from planner.affordance.learned import DEFAULT_MODEL_PATH
 
     scene, bin_sim = load_source("builtin:two_boxes")
     s = OperatorSession(

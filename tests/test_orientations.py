@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from planner import PlannerConfig
-from planner.orientations import (
+from planner.stages.orientations import (
     entry_keys,
     lattice,
     offline_map,

@@ -20,7 +20,7 @@ import pytest
 from bridge_helpers import fast_cell
 
 from planner import Gripper, PlannerConfig, plan
-from planner.scenes import builtin_scene
+from planner.sim.builtin import builtin_scene
 from robot_bridge.audit import AuditLog
 from robot_bridge.bridge import Bridge
 from robot_bridge.sim import SimCell

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from planner import Gripper, MotionInputError, PlannerConfig, ResourceLimitError, Scene, plan
-from planner.points import project
-from planner.scenes import Box, render
+from planner.geometry.camera import project
+from planner.sim.primitives import Box, render
 
 STAGES = [
     "points",

@@ -1,7 +1,8 @@
 import numpy as np
 
 from planner import PlannerConfig, Scene
-from planner.points import affordable_points, image_normals, open3d_normals, point_map, project
+from planner.geometry.camera import image_normals, open3d_normals, point_map, project
+from planner.stages.points import affordable_points
 
 K = np.array([[600.0, 0, 80], [0, 600.0, 60], [0, 0, 1]])
 
@@ -72,7 +73,7 @@ def test_normals_are_the_cross_product_of_central_differences() -> None:
     """The compiled per-pixel normals against the definition, on a noisy, holey depth image:
     n = (P(r, c+1) - P(r, c-1)) x (P(r+1, c) - P(r-1, c)), unit, towards the camera; zero where
     a pixel or one of its four neighbours has no reading or at the border."""
-    from planner.points import backproject, normals_at
+    from planner.geometry.camera import backproject, normals_at
 
     rng = np.random.default_rng(4)
     depth = (0.7 + 0.05 * rng.random((40, 50))).astype(np.float32)
@@ -101,7 +102,7 @@ def test_smoothed_normals_are_the_normals_of_the_smoothed_depth() -> None:
     reading mask)."""
     from scipy import ndimage
 
-    from planner.points import normals_at
+    from planner.geometry.camera import normals_at
 
     rng = np.random.default_rng(5)
     depth = (0.6 + 0.03 * rng.random((48, 64))).astype(np.float32)
@@ -123,7 +124,7 @@ def test_smoothed_normals_are_the_normals_of_the_smoothed_depth() -> None:
 def test_affordable_points_are_the_back_projected_pixels() -> None:
     """The compiled back-projection against :func:`backproject` of numpy's pixel lists, on an
     image with holes, a skewed camera and a float32 depth: the same points, rows and columns."""
-    from planner.points import backproject
+    from planner.geometry.camera import backproject
 
     rng = np.random.default_rng(6)
     depth = (0.5 + 0.3 * rng.random((36, 52))).astype(np.float32)

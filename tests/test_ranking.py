@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from planner.clustering import Clusters
-from planner.ranking import evaluate, sort_order, suppress
+from planner.stages.clustering import Clusters
+from planner.stages.ranking import evaluate, sort_order, suppress
 
 K = np.array([[100.0, 0, 50], [0, 100.0, 50], [0, 0, 1]])
 
@@ -82,9 +82,9 @@ def test_compiled_suppression_keeps_what_the_kd_tree_loop_keeps(real_scene, monk
     """The compiled NMS folds exactly as the reference loop over KD-tree ball queries, on the
     real scene's lattice poses (whose distances and angles sit on the thresholds) and on
     random poses."""
-    import planner.ranking as ranking
+    import planner.stages.ranking as ranking
     from planner import Gripper, PlannerConfig, plan
-    from planner.orientations import rotation
+    from planner.stages.orientations import rotation
 
     r = plan(real_scene, Gripper.load("four_cup"), PlannerConfig(contact=False))
     assert r.ranked is not None
@@ -108,7 +108,7 @@ def test_evaluate_matches_a_per_candidate_reference() -> None:
     distinct clusters under active cups; J_d, J_v are 1 - mean and 1 - variance of the distance
     map at each object's mean cup centre (1 off that object); J_o averages |axis . p| over
     objects under two or more cups, p their principal direction."""
-    from planner.points import project
+    from planner.geometry.camera import project
 
     rng = np.random.default_rng(5)
     cl = two_objects()
@@ -146,7 +146,7 @@ def test_evaluate_matches_a_per_candidate_reference() -> None:
 
 def test_the_compiled_pixel_lookup_is_the_numpy_one() -> None:
     """Points in front, behind, off the image, on pixel edges (half-way rounding) and NaN."""
-    from planner.ranking import _lookup, _lookup_numpy
+    from planner.stages.ranking import _lookup, _lookup_numpy
 
     rng = np.random.default_rng(11)
     K = np.array([[600.0, 0.5, 320.0], [0.0, 610.0, 240.0], [0.0, 0.0, 1.0]])
@@ -182,7 +182,7 @@ def test_sort_order_is_the_four_key_lexsort() -> None:
 def test_lexsort2_is_numpys_two_key_lexsort() -> None:
     """Continuous keys with a few ties (the fix-up of tied runs), many ties (the lexsort
     itself), NaN and -0.0 against 0.0."""
-    from planner.ranking import lexsort2
+    from planner.stages.ranking import lexsort2
 
     rng = np.random.default_rng(8)
     for trial in range(300):
@@ -226,10 +226,10 @@ def test_posed_scores_are_those_of_the_centres(
 ) -> None:
     """evaluate_posed (centres made row by row, slices in threads) gives evaluate's answers,
     bit for bit, with objects under one, two and three or more cups and cups off the image."""
-    from planner import ranking
-    from planner import threads as thr
-    from planner.normal_check import cup_centers
-    from planner.ranking import evaluate_posed
+    from planner.compute import threads as thr
+    from planner.stages import ranking
+    from planner.stages.normal_check import cup_centers
+    from planner.stages.ranking import evaluate_posed
 
     monkeypatch.setenv(thr.THREADS_ENV, threads)
     monkeypatch.setattr(ranking, "PARALLEL_MIN_ROWS", 64)

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from planner import Gripper, PlannerConfig, plan
-from planner.orientations import rotation
 from planner.result import Grasp
+from planner.stages.orientations import rotation
 from robot_bridge.cell_config import CellConfig
 from robot_bridge.reachability import Reachability
 from robot_bridge.transforms import inverse
@@ -77,7 +77,7 @@ def test_wall_collision_is_named(reach: Reachability) -> None:
 
 
 def test_filter_keeps_order_and_reports_each(reach: Reachability) -> None:
-    from planner.scenes import builtin_scene
+    from planner.sim.builtin import builtin_scene
 
     scene = builtin_scene("bin")
     result = plan(scene, Gripper.load("two_cup"), PlannerConfig(nms=True))
@@ -90,7 +90,7 @@ def test_filter_keeps_order_and_reports_each(reach: Reachability) -> None:
 
 
 def test_joint_cost_drives_the_fallback(reach: Reachability) -> None:
-    from planner.scenes import builtin_scene
+    from planner.sim.builtin import builtin_scene
 
     scene = builtin_scene("sphere")
     scene = type(scene).from_arrays(scene.depth, scene.K, scene.affordance)

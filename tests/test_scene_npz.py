@@ -17,7 +17,7 @@ from numpy.lib import format as npy_format
 from planner.errors import InputFileError
 from planner.scene import Scene
 from planner.scene_npz import MAX_NPZ_BYTES, check_scene_npz
-from planner.scene_sources import read_upload
+from planner.sources.resolve import read_upload
 
 K = np.array([[500.0, 0, 32], [0, 500.0, 24], [0, 0, 1]])
 

@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 
 from planner import InputFileError, Scene
-from planner.cli import GENERATED_PREFIX, parse_generated, resolve_scene
-from planner.scene_sources import read_upload
-from planner.scene_sources import resolve_scene as resolve_here
+from planner.sources.resolve import GENERATED_PREFIX, parse_generated, read_upload, resolve_scene
+from planner.sources.resolve import resolve_scene as resolve_here
 
 K = np.array([[500.0, 0, 32], [0, 500.0, 24], [0, 0, 1]])
 

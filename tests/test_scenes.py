@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 
 from planner import InputFileError
-from planner.scenes import BUILTIN_SCENES, Box, builtin_scene, render
+from planner.sim.builtin import BUILTIN_SCENES, builtin_scene
+from planner.sim.primitives import Box, render
 
 
 def test_render_depth_ids_and_normals() -> None:
@@ -29,9 +30,9 @@ def test_builtin_scenes() -> None:
 def test_ray_cast_plane_back_projects_onto_itself() -> None:
     """Pixel (v, u) is ray-cast through its centre at integer (u, v), the convention of
     backproject; half a pixel off would put a plane tilted 30 deg 0.3 mm off itself."""
-    from planner.points import backproject
-    from planner.scenes.primitives import intrinsics
-    from planner.scenes.raycast import cast
+    from planner.geometry.camera import backproject
+    from planner.sim.primitives import intrinsics
+    from planner.sim.raycast import cast
 
     n = np.array([np.sin(np.radians(30)), 0.2, -np.cos(np.radians(30))])
     n /= np.linalg.norm(n)

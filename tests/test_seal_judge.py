@@ -11,7 +11,7 @@ from grasp_helpers import two_cup_grasp
 
 from planner import Gripper
 from planner.result import Grasp
-from planner.scenes.seal_judge import CupSeal, SealJudge, all_sealed, cylinder_hit
+from planner.sim.seal_judge import CupSeal, SealJudge, all_sealed, cylinder_hit
 
 R = 0.01  # cup radius, metres
 DOWN = np.array([0.0, 0.0, 1.0])  # the camera frame's optical axis: into the scene

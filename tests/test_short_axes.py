@@ -6,10 +6,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.bucket_order import bucket_counts, bucket_order
-from planner.cube_grid import cube_grid, cube_keys
-from planner.short_axes import column_bounds, lengths, take_rows, true_pixels
-from planner.voxel_grid import voxelize
+from planner.compute.bucket_order import bucket_counts, bucket_order
+from planner.compute.cube_grid import cube_grid, cube_keys
+from planner.compute.short_axes import column_bounds, lengths, take_rows, true_pixels
+from planner.stages.voxel_grid import voxelize
 
 
 @settings(max_examples=40, deadline=None)
@@ -72,7 +72,7 @@ def test_cube_keys_are_the_numpy_formula(n: int, seed: int, scale: float) -> Non
 
 def test_counted_and_sorted_voxel_grids_agree(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """The dense count (small grids) and the sort of cell keys (large ones) give one grid."""
-    import planner.voxel_grid as vg
+    import planner.stages.voxel_grid as vg
 
     pts = np.random.default_rng(3).uniform(0, 0.2, size=(5000, 3))
     counted = voxelize(pts, 0.005, 2)

@@ -1,5 +1,5 @@
-"""The compiled loops split over threads (planner/threads.py) give the answers of one thread:
-the slices, the normal check's candidates, the engine's orientations, and whole plans."""
+"""The compiled loops split over threads (planner/compute/threads.py) give the answers of one
+thread: the slices, the normal check's candidates, the engine's orientations, and whole plans."""
 
 from __future__ import annotations
 
@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 from check_helpers import same_check
 
-import planner.engines as engines
-import planner.normal_check as normal_check
-from planner import ConfigError, Gripper, PlannerConfig, Scene, plan, threads
-from planner.kernels import kernel_offsets
+import planner.stages.engines as engines
+import planner.stages.normal_check as normal_check
+from planner import ConfigError, Gripper, PlannerConfig, Scene, plan
+from planner.compute import threads
+from planner.stages.kernels import kernel_offsets
 
 
 def test_split_covers_the_range_in_order(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -133,17 +134,18 @@ def test_whole_plans_are_the_same_in_one_thread_and_in_two(
 def test_image_normals_and_direction_angles_in_threads_are_those_of_one(
     monkeypatch: pytest.MonkeyPatch, real_scene: Scene
 ) -> None:
-    import planner.orientations as orientations
-    import planner.points as points
+    import planner.geometry.camera as camera
+    import planner.stages.orientations as orientations
+    import planner.stages.points as points
 
-    monkeypatch.setattr(points, "PARALLEL_MIN_PIXELS", 100)
+    monkeypatch.setattr(camera, "PARALLEL_MIN_PIXELS", 100)
     monkeypatch.setattr(orientations, "PARALLEL_MIN_VECTORS", 100)
     pts = points.affordable_points(real_scene, PlannerConfig())
     rows, cols = pts.pixels[:, 0], pts.pixels[:, 1]
     out = {}
     for t in ("1", "3"):
         monkeypatch.setenv(threads.THREADS_ENV, t)
-        normals = points.normals_at(real_scene.depth, real_scene.K, rows, cols, 2.0)
+        normals = camera.normals_at(real_scene.depth, real_scene.K, rows, cols, 2.0)
         out[t] = (normals, *orientations.direction_angles(normals))
     assert len(rows) > 1000 and np.any(out["1"][0] != 0)
     for a, b in zip(out["1"], out["3"], strict=True):
@@ -153,7 +155,7 @@ def test_image_normals_and_direction_angles_in_threads_are_those_of_one(
 def test_principal_axes_in_slices_are_those_of_one_batch(monkeypatch: pytest.MonkeyPatch) -> None:
     """The ranking's eighs split across threads: the same values, strided as eigh returns
     them (einsum sums a contiguous copy in another order)."""
-    import planner.ranking as ranking
+    import planner.stages.ranking as ranking
 
     rng = np.random.default_rng(5)
     points = rng.normal(size=(500, 16, 3)) * 0.01 + 0.4
@@ -171,8 +173,8 @@ def test_principal_axes_in_slices_are_those_of_one_batch(monkeypatch: pytest.Mon
 def test_contact_normal_sums_in_slices_are_those_of_one_run(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    import planner.ranking as ranking
-    from planner.compiled_scores import contact_normal_sums
+    import planner.stages.ranking as ranking
+    from planner.stages.ranking_loops import contact_normal_sums
 
     rng = np.random.default_rng(6)
     normals = rng.normal(size=(300, 3))

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from planner import ResourceLimitError
-from planner.voxel_grid import voxelize
+from planner.stages.voxel_grid import voxelize
 
 
 def test_shape_and_threshold() -> None:

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from planner.scenes.truth_meshes import mesh_centroid
-from planner.scenes.wrench import scene_wrench_map, wrench_map, wrench_threshold
+from planner.sim.truth_meshes import mesh_centroid
+from planner.sim.wrench import scene_wrench_map, wrench_map, wrench_threshold
 
 
 def flat_scene(
@@ -64,7 +64,7 @@ def test_mesh_centroid_of_an_offset_box() -> None:
 
 
 def test_a_generated_bin_scores_its_objects_only_and_their_middles_highest() -> None:
-    from planner.scenes.bins import generate_bin
+    from planner.sim.bins import generate_bin
 
     scene, _ = generate_bin("boxes", 11, width=160, height=120)
     w = scene_wrench_map(scene.truth, scene.K)
@@ -79,9 +79,9 @@ def test_a_generated_bin_scores_its_objects_only_and_their_middles_highest() -> 
 
 
 def test_suction_targets_are_the_seal_targets_times_the_wrench(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    from planner.affordance_data import load_samples
     from planner.errors import ConfigError
-    from planner.scenes.bins import generate_bin
+    from planner.learn.data import load_samples
+    from planner.sim.bins import generate_bin
 
     scene, _ = generate_bin("boxes", 11, width=160, height=120)
     scene.save(tmp_path / "boxes-00011.npz")
