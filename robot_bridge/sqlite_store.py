@@ -5,9 +5,22 @@ lock, the parent folder created; and checkpointing them off the writers' path
 
 from __future__ import annotations
 
+import os
 import sqlite3
 import threading
 from pathlib import Path
+
+
+def create_private(path: str | Path) -> Path:
+    """Make ``path``'s folder (0700 where it is new) and the file itself owner-only (0600) if
+    it does not exist yet. Audit rows name operators, command records hold every command:
+    other local users have no business reading them. SQLite gives the ``-wal`` and ``-shm``
+    files it makes beside a database the database file's own mode."""
+    p = Path(path)
+    p.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+    if not p.exists():
+        os.close(os.open(p, os.O_CREAT | os.O_RDWR, 0o600))
+    return p
 
 
 def open_sqlite(
@@ -17,8 +30,7 @@ def open_sqlite(
     fsynced; "NORMAL": it survives a process crash and reaches the disk with the next sync)."""
     if synchronous not in ("FULL", "NORMAL"):
         raise ValueError(f"synchronous: found {synchronous!r}, expected 'FULL' or 'NORMAL'")
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
+    p = create_private(path)
     db = sqlite3.connect(str(p), check_same_thread=False, timeout=timeout_s, isolation_level=None)
     db.execute("PRAGMA journal_mode=WAL")
     db.execute(f"PRAGMA synchronous={synchronous}")

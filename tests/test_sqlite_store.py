@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import shutil
 import sqlite3
+import stat
 import time
 from pathlib import Path
 
@@ -63,3 +64,23 @@ def test_no_checkpoint_runs_inside_a_commit(tmp_path: Path) -> None:
     assert _rows_in_main_file(path, tmp_path) == 0
     ck.close()
     db.close()
+
+
+def test_records_are_owner_only(tmp_path: Path) -> None:
+    """The audit (operator names) and the controllers' records (every command) are 0600 in a
+    0700 folder, their WAL and shared-memory files too."""
+    from robot_bridge.audit import AuditLog
+    from robot_bridge.controllers.command_record import CommandRecord
+
+    audit = AuditLog(tmp_path / "new" / "audit.db")
+    audit.append("state", {"what": "test"})
+    record = CommandRecord(tmp_path / "new" / "arm.db")
+    try:
+        assert stat.S_IMODE((tmp_path / "new").stat().st_mode) == 0o700
+        files = sorted((tmp_path / "new").iterdir())
+        assert {f.name for f in files} >= {"audit.db", "audit.db-wal", "arm.db"}
+        for f in files:
+            assert stat.S_IMODE(f.stat().st_mode) == 0o600, f
+    finally:
+        audit.close()
+        record.close()

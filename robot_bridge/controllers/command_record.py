@@ -22,7 +22,7 @@ from pathlib import Path
 
 from robot_bridge.errors import BridgeError, MessageError
 from robot_bridge.protocol.messages import Ack, decode
-from robot_bridge.sqlite_store import Checkpointer
+from robot_bridge.sqlite_store import Checkpointer, create_private
 from robot_bridge.state_dir import default_state_dir
 
 SCHEMA = """
@@ -68,8 +68,7 @@ class CommandRecord:
     """
 
     def __init__(self, path: str | Path, cache_size: int = 10000, timeout_s: float = 10.0) -> None:
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = create_private(path)
         self.cache_size = cache_size
         self._cache: OrderedDict[str, Ack] = OrderedDict()
         self._mine: set[str] = set()  # claimed by this record and not finished yet
