@@ -8,19 +8,33 @@ bridge uses that as a write-ahead queue: acknowledgements and step rows are not 
 own, but every command row is, before the command goes out, so nothing moves before everything
 that led to it is on disk (one fsync per command instead of three). Several processes may
 append at once.
+
+Nothing that runs per start, per pick or per frame reads the whole log: ``kind`` is indexed,
+the cycles still open are a table of their own (a row inserted with a cycle's start row and
+deleted with its end row, in the same transaction), the rows per kind are counted as they are
+appended (:meth:`AuditLog.count`), and the newest rows are read from the end
+(:meth:`AuditLog.tail`, :meth:`AuditLog.last_seq`). Rows older than ``keep_days`` are moved,
+off the writers' path, to one archive file per day beside the log (``audit-YYYY-MM-DD.db``, the
+same table), which :func:`read_events` and ``multicup audit --archives`` read.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import sqlite3
 import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from robot_bridge.sqlite_store import Checkpointer, open_sqlite
+from robot_bridge.sqlite_store import (
+    Checkpointer,
+    create_private,
+    give_back_free_pages,
+    open_sqlite,
+)
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS events (
@@ -34,7 +48,40 @@ CREATE TABLE IF NOT EXISTS events (
 );
 CREATE INDEX IF NOT EXISTS events_command ON events(command_id);
 CREATE INDEX IF NOT EXISTS events_plan ON events(plan_id);
+CREATE INDEX IF NOT EXISTS events_kind ON events(kind);
 """
+
+# Made by :meth:`AuditLog._migrate`, filled once from the rows when a log predates them.
+OPEN_CYCLES = """
+CREATE TABLE open_cycles (
+    cycle_id TEXT PRIMARY KEY,
+    seq INTEGER NOT NULL,
+    plan_id TEXT
+) WITHOUT ROWID;
+"""
+COUNTS = "CREATE TABLE counts (kind TEXT PRIMARY KEY, n INTEGER NOT NULL) WITHOUT ROWID;"
+
+# An archive file: the same rows, seq kept (no AUTOINCREMENT: seq comes from the log).
+ARCHIVE_SCHEMA = """
+CREATE TABLE IF NOT EXISTS events (
+    seq INTEGER PRIMARY KEY,
+    ts REAL NOT NULL,
+    kind TEXT NOT NULL,
+    plan_id TEXT,
+    command_id TEXT,
+    session TEXT,
+    payload TEXT NOT NULL
+);
+CREATE INDEX IF NOT EXISTS events_command ON events(command_id);
+CREATE INDEX IF NOT EXISTS events_plan ON events(plan_id);
+CREATE INDEX IF NOT EXISTS events_kind ON events(kind);
+"""
+
+#: Audit rows are kept this many days in the log, then moved to the day's archive file.
+DEFAULT_KEEP_DAYS = 90.0
+#: Rows moved per transaction: the writers wait for one batch at most (a few milliseconds).
+ARCHIVE_BATCH = 1000
+_COLUMNS = "seq, ts, kind, plan_id, command_id, session, payload"
 
 KINDS = (
     "plan",
@@ -131,15 +178,74 @@ class Event:
 
 
 class AuditLog:
-    """Append-only event log in one SQLite file (thread-safe)."""
+    """Append-only event log in one SQLite file (thread-safe).
 
-    def __init__(self, path: str | Path) -> None:
+    ``keep_days``: rows older than this are moved to the archives (:meth:`archive_old`), at
+    the start and then hourly, in the checkpoint thread; None keeps every row in the log.
+    """
+
+    def __init__(self, path: str | Path, keep_days: float | None = DEFAULT_KEEP_DAYS) -> None:
+        if keep_days is not None and not keep_days > 0:
+            raise ValueError(f"audit keep_days: found {keep_days!r}, expected > 0 or None")
         self.path = Path(path)
+        self.keep_days = keep_days
         self._lock = threading.Lock()
         self._db = open_sqlite(self.path, "FULL")
         self._synced = True
         self._db.executescript(SCHEMA)
-        self._checkpointer = Checkpointer(self.path, self._db)
+        self._migrate()
+        self._checkpointer = Checkpointer(
+            self.path,
+            self._db,
+            maintain=self._maintain if keep_days is not None else None,
+            maintain_every_s=3600.0,
+        )
+
+    def _migrate(self) -> None:
+        """Make the open-cycles and counts tables of a log that predates them, filled by one
+        scan of its rows (once: later starts find the tables)."""
+        if not self._missing_tables():
+            return
+        db = self._db
+        db.execute("BEGIN IMMEDIATE")
+        try:
+            missing = self._missing_tables()  # another process may have just made them
+            if "open_cycles" in missing:
+                db.execute(OPEN_CYCLES.replace("CREATE TABLE", "CREATE TABLE IF NOT EXISTS"))
+                opened: dict[str, tuple[int, str | None]] = {}
+                for seq, plan_id, cid, payload in db.execute(
+                    "SELECT seq, plan_id, command_id, payload FROM events "
+                    "WHERE kind = 'cycle' ORDER BY seq"
+                ):
+                    what = json.loads(payload).get("event")
+                    if what == "start" and cid is not None:
+                        opened[cid] = (seq, plan_id)
+                    elif what == "end":
+                        opened.pop(cid, None)
+                db.executemany(
+                    "INSERT INTO open_cycles (cycle_id, seq, plan_id) VALUES (?, ?, ?)",
+                    [(cid, seq, plan_id) for cid, (seq, plan_id) in opened.items()],
+                )
+            if "counts" in missing:
+                db.execute(COUNTS.replace("CREATE TABLE", "CREATE TABLE IF NOT EXISTS"))
+                db.execute(
+                    "INSERT INTO counts (kind, n) SELECT kind, count(*) FROM events GROUP BY kind"
+                )
+            db.execute("COMMIT")
+        except BaseException:
+            if db.in_transaction:
+                db.execute("ROLLBACK")
+            raise
+
+    def _missing_tables(self) -> set[str]:
+        have = {
+            r[0]
+            for r in self._db.execute(
+                "SELECT name FROM sqlite_master WHERE type = 'table' "
+                "AND name IN ('open_cycles', 'counts')"
+            )
+        }
+        return {"open_cycles", "counts"} - have
 
     def append(
         self,
@@ -155,18 +261,56 @@ class AuditLog:
         before it) before returning; otherwise it is synced with the next synced row."""
         if kind not in KINDS:
             raise ValueError(f"audit kind {kind!r}: expected one of {KINDS}")
-        body = json.dumps(payload or {}, default=_jsonable, separators=(",", ":"))
+        payload = payload or {}
+        body = json.dumps(payload, default=_jsonable, separators=(",", ":"))
         with self._lock:
             if sync != self._synced:
                 self._db.execute(f"PRAGMA synchronous={'FULL' if sync else 'NORMAL'}")
                 self._synced = sync
-            cur = self._db.execute(
+            seq = self._insert(kind, body, plan_id, command_id, session, payload.get("event"))
+            self._checkpointer.committed()
+            return seq
+
+    def _insert(
+        self,
+        kind: str,
+        body: str,
+        plan_id: str | None,
+        command_id: str | None,
+        session: str | None,
+        event: object = None,
+    ) -> int:
+        """One row, its count and its cycle's open/closed state in one transaction (the
+        caller holds the lock)."""
+        db = self._db
+        db.execute("BEGIN IMMEDIATE")
+        try:
+            cur = db.execute(
                 "INSERT INTO events (ts, kind, plan_id, command_id, session, payload) "
                 "VALUES (?, ?, ?, ?, ?, ?)",
                 (time.time(), kind, plan_id, command_id, session, body),
             )
-            self._checkpointer.committed()
-            return int(cur.lastrowid or 0)
+            seq = int(cur.lastrowid or 0)
+            db.execute(
+                "INSERT INTO counts (kind, n) VALUES (?, 1) "
+                "ON CONFLICT (kind) DO UPDATE SET n = n + 1",
+                (kind,),
+            )
+            if kind == "cycle" and command_id is not None:
+                if event == "start":
+                    db.execute(
+                        "INSERT OR REPLACE INTO open_cycles (cycle_id, seq, plan_id) "
+                        "VALUES (?, ?, ?)",
+                        (command_id, seq, plan_id),
+                    )
+                elif event == "end":
+                    db.execute("DELETE FROM open_cycles WHERE cycle_id = ?", (command_id,))
+            db.execute("COMMIT")
+        except BaseException:
+            if db.in_transaction:
+                db.execute("ROLLBACK")
+            raise
+        return seq
 
     def events(
         self,
@@ -177,81 +321,238 @@ class AuditLog:
         since: int = 0,
         limit: int | None = None,
     ) -> list[Event]:
-        q = "SELECT seq, ts, kind, plan_id, command_id, session, payload FROM events WHERE seq > ?"
-        args: list[Any] = [since]
-        for col, val in (("kind", kind), ("plan_id", plan_id), ("command_id", command_id)):
-            if val is not None:
-                q += f" AND {col} = ?"
-                args.append(val)
-        q += " ORDER BY seq"
-        if limit is not None:
-            q += " LIMIT ?"
-            args.append(limit)
+        """Rows after ``since`` (a sequence number) in order, filtered by the ids and kind
+        given, at most ``limit``."""
         with self._lock:
-            rows = self._db.execute(q, args).fetchall()
-        return [Event(r[0], r[1], r[2], r[3], r[4], r[5], json.loads(r[6])) for r in rows]
+            return select_events(self._db, kind, plan_id, command_id, since, limit)
+
+    def count(self, kind: str) -> int:
+        """Rows of ``kind`` appended to this log since it was made (archived ones included),
+        read from a counter: constant time at any length."""
+        with self._lock:
+            row = self._db.execute("SELECT n FROM counts WHERE kind = ?", (kind,)).fetchone()
+        return int(row[0]) if row else 0
+
+    def last_seq(self) -> int:
+        """The sequence number of the newest row ever appended (0 for a new log)."""
+        with self._lock:
+            row = self._db.execute(
+                "SELECT seq FROM sqlite_sequence WHERE name = 'events'"
+            ).fetchone()
+        return int(row[0]) if row else 0
+
+    def tail(self, n: int) -> list[Event]:
+        """The newest ``n`` rows, oldest first, read from the end of the log."""
+        with self._lock:
+            rows = self._db.execute(
+                f"SELECT {_COLUMNS} FROM events ORDER BY seq DESC LIMIT ?", (n,)
+            ).fetchall()
+        return [_event(r) for r in reversed(rows)]
 
     def unfinished_cycles(self) -> list[UnfinishedCycle]:
         """Cycles with a start row and no end row, oldest first, with their last step and
-        whether a recovery was recorded and acknowledged."""
+        whether a recovery was recorded and acknowledged: from the open-cycles table and the
+        rows of those cycles only."""
         with self._lock:
-            rows = self._db.execute(
-                "SELECT seq, ts, plan_id, command_id, session, payload FROM events "
-                "WHERE kind = 'cycle' ORDER BY seq"
+            opened = self._db.execute(
+                "SELECT o.cycle_id, e.ts, e.plan_id, e.session FROM open_cycles o "
+                "JOIN events e ON e.seq = o.seq ORDER BY o.seq"
             ).fetchall()
-            rec_rows = self._db.execute(
-                "SELECT command_id, payload FROM events WHERE kind = 'recovery'"
-            ).fetchall()
-        starts: dict[str, tuple[float, str | None, str | None]] = {}
-        ended: set[str] = set()
-        last: dict[str, tuple[str, str]] = {}
-        for _seq, ts, plan_id, cid, session, payload in rows:
-            ev = json.loads(payload)
-            what = ev.get("event")
-            if what == "start":
-                starts[cid] = (ts, plan_id, session)
-            elif what == "end":
-                ended.add(cid)
-            elif what == "step":
-                ok = bool(ev.get("ok", False))
-                last[cid] = (str(ev.get("name", "")), "passed" if ok else "failed")
-            elif what == "step start":
-                last[cid] = (str(ev.get("name", "")), "started")
-        recovered: set[str] = set()
-        acked: set[str] = set()
-        for cid, payload in rec_rows:
-            ev = json.loads(payload)
-            (acked if ev.get("event") == "acknowledged" else recovered).add(cid)
+            rows = {
+                cid: self._db.execute(
+                    "SELECT kind, payload FROM events WHERE command_id = ? "
+                    "AND +kind IN ('cycle', 'recovery') ORDER BY seq",
+                    (cid,),
+                ).fetchall()
+                for cid, *_ in opened
+            }
         out = []
-        for cid, (ts, plan_id, session) in starts.items():
-            if cid in ended:
-                continue
-            step, how = last.get(cid, ("", ""))
+        for cid, ts, plan_id, session in opened:
+            step, how = "", ""
+            recovered = acked = False
+            for kind, payload in rows[cid]:
+                ev = json.loads(payload)
+                what = ev.get("event")
+                if kind == "recovery":
+                    if what == "acknowledged":
+                        acked = True
+                    else:
+                        recovered = True
+                elif what == "step":
+                    ok = bool(ev.get("ok", False))
+                    step, how = str(ev.get("name", "")), "passed" if ok else "failed"
+                elif what == "step start":
+                    step, how = str(ev.get("name", "")), "started"
             out.append(
                 UnfinishedCycle(
-                    cid,
-                    plan_id,
-                    session,
-                    ts,
-                    step,
-                    how == "passed",
-                    cid in recovered,
-                    cid in acked,
-                    how,
+                    cid, plan_id, session, ts, step, how == "passed", recovered, acked, how
                 )
             )
         return out
+
+    # -- retention ---------------------------------------------------------------------------
+    def archives(self) -> list[Path]:
+        """This log's archive files, oldest day first."""
+        return archive_files(self.path)
+
+    def archive_old(self, now: float | None = None, stop: threading.Event | None = None) -> int:
+        """Move the rows older than ``keep_days`` to the archive file of their day (UTC), a
+        batch per transaction; returns how many moved. The rows of a cycle still open (its
+        cycle and recovery rows, and its plan's rows) stay in the log: an unfinished cycle is
+        found and replayed from the log alone. A row is copied (and the copy committed)
+        before it is deleted here: a crash in between leaves it in both, and the next run
+        skips the copy."""
+        if self.keep_days is None:
+            return 0
+        cutoff = (time.time() if now is None else now) - self.keep_days * 86400.0
+        moved = 0
+        after = 0
+        while stop is None or not stop.is_set():
+            with self._lock:
+                rows = self._db.execute(
+                    f"SELECT {_COLUMNS} FROM events WHERE seq > ? AND ts < ? ORDER BY seq LIMIT ?",
+                    (after, cutoff, ARCHIVE_BATCH),
+                ).fetchall()
+                keep_cycles = {r[0] for r in self._db.execute("SELECT cycle_id FROM open_cycles")}
+                keep_plans = {
+                    r[0]
+                    for r in self._db.execute(
+                        "SELECT plan_id FROM open_cycles WHERE plan_id IS NOT NULL"
+                    )
+                }
+            if not rows:
+                break
+            after = rows[-1][0]
+            batch = [r for r in rows if r[4] not in keep_cycles and r[3] not in keep_plans]
+            by_day: dict[str, list[tuple[Any, ...]]] = {}
+            for r in batch:
+                by_day.setdefault(time.strftime("%Y-%m-%d", time.gmtime(r[1])), []).append(r)
+            for day, day_rows in by_day.items():
+                _write_archive(archive_path(self.path, day), day_rows)
+            with self._lock:
+                self._db.executemany("DELETE FROM events WHERE seq = ?", [(r[0],) for r in batch])
+            moved += len(batch)
+        if moved:
+            with self._lock:
+                give_back_free_pages(self._db)
+        return moved
+
+    def _maintain(self, stop: threading.Event) -> None:
+        self.archive_old(stop=stop)
 
     def close(self) -> None:
         self._checkpointer.close()
         with self._lock:
             if not self._synced:  # the queued rows reach the disk before the log closes
                 self._db.execute("PRAGMA synchronous=FULL")
-                self._db.execute(
-                    "INSERT INTO events (ts, kind, payload) VALUES (?, 'state', ?)",
-                    (time.time(), '{"what":"audit closed"}'),
-                )
+                self._insert("state", '{"what":"audit closed"}', None, None, None)
             self._db.close()
+
+
+def select_events(
+    db: sqlite3.Connection,
+    kind: str | None = None,
+    plan_id: str | None = None,
+    command_id: str | None = None,
+    since: int = 0,
+    limit: int | None = None,
+) -> list[Event]:
+    """The rows of a log or an archive connection ``db`` (see :meth:`AuditLog.events`)."""
+    q = f"SELECT {_COLUMNS} FROM events WHERE seq > ?"
+    args: list[Any] = [since]
+    # With an id given, its index is the one to use: "+kind" keeps SQLite from taking the
+    # kind index instead (every row of that kind) for a query about one command or plan.
+    by_id = plan_id is not None or command_id is not None
+    for col, val in (
+        ("+kind" if by_id else "kind", kind),
+        ("plan_id", plan_id),
+        ("command_id", command_id),
+    ):
+        if val is not None:
+            q += f" AND {col} = ?"
+            args.append(val)
+    q += " ORDER BY seq"
+    if limit is not None:
+        q += " LIMIT ?"
+        args.append(limit)
+    return [_event(r) for r in db.execute(q, args).fetchall()]
+
+
+def _event(r: Any) -> Event:
+    return Event(r[0], r[1], r[2], r[3], r[4], r[5], json.loads(r[6]))
+
+
+def archive_path(log: Path, day: str) -> Path:
+    """The archive of ``log``'s rows of UTC day ``day`` (YYYY-MM-DD): ``audit-DAY.db`` beside
+    ``audit.db``."""
+    return log.with_name(f"{log.stem}-{day}.db")
+
+
+def archive_files(log: str | Path) -> list[Path]:
+    """The archive files of ``log``, oldest day first."""
+    p = Path(log)
+    return sorted(p.parent.glob(f"{p.stem}-[0-9][0-9][0-9][0-9]-[0-9][0-9]-[0-9][0-9].db"))
+
+
+def _write_archive(path: Path, rows: list[tuple[Any, ...]]) -> None:
+    create_private(path)
+    db = sqlite3.connect(str(path), timeout=10.0, isolation_level=None)
+    try:
+        db.executescript(ARCHIVE_SCHEMA)
+        db.execute("PRAGMA synchronous=FULL")
+        db.execute("BEGIN IMMEDIATE")
+        db.executemany(
+            f"INSERT OR IGNORE INTO events ({_COLUMNS}) VALUES (?, ?, ?, ?, ?, ?, ?)", rows
+        )
+        db.execute("COMMIT")
+    finally:
+        db.close()
+
+
+def read_events(
+    log: str | Path,
+    *,
+    archives: bool = False,
+    kind: str | None = None,
+    plan_id: str | None = None,
+    command_id: str | None = None,
+    since: int = 0,
+    limit: int | None = None,
+) -> list[Event]:
+    """Rows of ``log`` (read only), with ``archives`` those of its archive files too, in
+    sequence order (filters as :meth:`AuditLog.events`). The rows of a cycle left open stay
+    in the log while later ones are archived: the files are merged by sequence number."""
+    out: list[Event] = []
+    for f in [*(archive_files(log) if archives else []), Path(log)]:
+        db = sqlite3.connect(f"file:{f}?mode=ro", uri=True)
+        try:
+            out += select_events(db, kind, plan_id, command_id, since, limit)
+        finally:
+            db.close()
+    out.sort(key=lambda e: e.seq)
+    return out if limit is None else out[:limit]
+
+
+@dataclass(frozen=True)
+class FileStats:
+    """One file of an audit log: its path, bytes of the file and of its WAL, rows per kind."""
+
+    path: Path
+    size: int
+    wal_size: int
+    rows: dict[str, int]
+
+
+def file_stats(path: Path) -> FileStats:
+    """Sizes and rows per kind of one log or archive file (reads every row's kind: a command
+    for an operator, never on a hot path)."""
+    wal = path.with_name(path.name + "-wal")
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    try:
+        rows = dict(db.execute("SELECT kind, count(*) FROM events GROUP BY kind").fetchall())
+    finally:
+        db.close()
+    return FileStats(path, path.stat().st_size, wal.stat().st_size if wal.exists() else 0, rows)
 
 
 def _jsonable(o: Any) -> Any:

@@ -148,29 +148,46 @@ def _cmd_audit(args: argparse.Namespace) -> int:
         from planner.errors import InputFileError
 
         raise InputFileError(f"audit log {str(path)!r}: not found (set --db or MULTICUP_STATE_DIR)")
-    log = AuditLog(path)
+    if args.action == "stats":
+        _print_stats(path)
+        return 0
+    # Reading only: this command never archives (the bridge's log does that).
+    log = AuditLog(path, keep_days=None)
+    try:
+        _audit_rows(args, log, path)
+    finally:
+        log.close()
+    return 0
+
+
+def _audit_rows(args: argparse.Namespace, log: AuditLog, path: Path) -> None:
+    from robot_bridge.audit import read_events
+
+    arch = bool(args.archives)
     unfinished = [
         u
         for u in log.unfinished_cycles()
         if (args.plan is None or u.plan_id == args.plan)
-        and (getattr(args, "cycle", None) is None or u.cycle_id == args.cycle)
+        and (args.cycle is None or u.cycle_id == args.cycle)
     ]
     if args.action == "list":
-        for e in log.events(kind=args.kind, plan_id=args.plan, limit=args.limit):
+        for e in read_events(
+            path, archives=arch, kind=args.kind, plan_id=args.plan, limit=args.limit
+        ):
             print(e.line())
         for u in unfinished:
             print("UNFINISHED " + u.line())
-        return 0
+        return
     # replay: the pick cycles, step by step, as they happened; a cycle whose process ended
     # before its end row is shown too, up to its last recorded row.
-    starts = [
-        e for e in log.events(kind="cycle", plan_id=args.plan) if e.payload.get("event") == "start"
-    ]
     if args.cycle:
-        starts = [e for e in starts if e.command_id == args.cycle]
+        cycle_rows = read_events(path, archives=arch, kind="cycle", command_id=args.cycle)
+    else:
+        cycle_rows = read_events(path, archives=arch, kind="cycle", plan_id=args.plan)
+    starts = [e for e in cycle_rows if e.payload.get("event") == "start"]
     open_ids = {u.cycle_id: u for u in unfinished}
     for start in starts:
-        rows = log.events(kind="cycle", command_id=start.command_id)
+        rows = read_events(path, archives=arch, kind="cycle", command_id=start.command_id)
         end = next((e for e in rows if e.payload.get("event") == "end"), None)
         kind = start.payload.get("kind", "pick")
         head = f"cycle {start.command_id} ({kind}) plan {start.plan_id} by {start.session}: "
@@ -182,13 +199,49 @@ def _cmd_audit(args: argparse.Namespace) -> int:
         else:
             found = open_ids.get(str(start.command_id))
             print(head + (found.line().split(": ", 1)[1] if found else "unfinished"))
+        # The cycle's rows and its plan's, from the indexes of both ids (never a scan of the
+        # rows after the start), up to its end row.
+        mine = {
+            e.seq: e
+            for e in [
+                *read_events(path, archives=arch, command_id=start.command_id, since=start.seq - 1),
+                *(
+                    read_events(path, archives=arch, plan_id=start.plan_id, since=start.seq - 1)
+                    if start.plan_id
+                    else []
+                ),
+            ]
+        }
         last = end.seq if end is not None else None
-        for e in log.events(since=start.seq - 1):
-            if last is not None and e.seq > last:
+        for seq in sorted(mine):
+            if last is not None and seq > last:
                 break
-            if e.plan_id == start.plan_id or e.command_id == start.command_id:
-                print("  " + e.line())
-    return 0
+            print("  " + mine[seq].line())
+
+
+def _print_stats(path: Path) -> None:
+    """``multicup audit stats``: per file (the log, then each archive) its size, its WAL's and
+    its rows per kind; then the totals."""
+    from robot_bridge.audit import archive_files, file_stats
+
+    total: dict[str, int] = {}
+    size = 0
+    files = [path, *archive_files(path)]
+    for f in files:
+        st = file_stats(f)
+        size += st.size + st.wal_size
+        for k, n in st.rows.items():
+            total[k] = total.get(k, 0) + n
+        rows = ", ".join(f"{k} {n}" for k, n in sorted(st.rows.items())) or "no rows"
+        print(
+            f"{f}: {_mib(st.size)}, wal {_mib(st.wal_size)}; {sum(st.rows.values())} rows: {rows}"
+        )
+    rows = ", ".join(f"{k} {n}" for k, n in sorted(total.items())) or "no rows"
+    print(f"total: {_mib(size)} in {len(files)} file(s); {sum(total.values())} rows: {rows}")
+
+
+def _mib(n: int) -> str:
+    return f"{n / 2**20:.1f} MiB" if n >= 2**20 else f"{n / 1024:.1f} KiB"
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -245,11 +298,20 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "the config's), for several cells on one router",
     )
     c.set_defaults(func=_cmd_cell)
-    a = sub.add_parser("audit", help="list or replay the audit log")
-    a.add_argument("action", choices=["list", "replay"])
+    a = sub.add_parser("audit", help="list, replay or size up the audit log")
+    a.add_argument(
+        "action",
+        choices=["list", "replay", "stats"],
+        help="list rows, replay pick cycles, or print file sizes and rows per kind",
+    )
     a.add_argument("--db", help="audit database (default: $MULTICUP_STATE_DIR/audit.db)")
     a.add_argument("--kind", help="list only this kind (plan, approval, command, ack, fault, ...)")
     a.add_argument("--plan", help="only this plan id")
     a.add_argument("--cycle", help="replay only this cycle (approval) id")
     a.add_argument("--limit", type=int, default=None)
+    a.add_argument(
+        "--archives",
+        action="store_true",
+        help="list and replay: read the archive files (audit-YYYY-MM-DD.db) too",
+    )
     a.set_defaults(func=_cmd_audit)

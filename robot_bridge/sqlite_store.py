@@ -1,13 +1,15 @@
 """Opening the project's SQLite files one way: WAL (readers never block the writer, a crashed
-process leaves every committed row), autocommit, shared across threads behind the caller's
-lock, the parent folder created; and checkpointing them off the writers' path
-(:class:`Checkpointer`)."""
+process leaves every committed row), incremental auto-vacuum, autocommit, shared across
+threads behind the caller's lock, the parent folder created; and checkpointing and pruning
+them off the writers' path (:class:`Checkpointer`)."""
 
 from __future__ import annotations
 
 import os
 import sqlite3
 import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 
@@ -32,9 +34,24 @@ def open_sqlite(
         raise ValueError(f"synchronous: found {synchronous!r}, expected 'FULL' or 'NORMAL'")
     p = create_private(path)
     db = sqlite3.connect(str(p), check_same_thread=False, timeout=timeout_s, isolation_level=None)
+    incremental_vacuum_mode(db)
     db.execute("PRAGMA journal_mode=WAL")
     db.execute(f"PRAGMA synchronous={synchronous}")
     return db
+
+
+def incremental_vacuum_mode(db: sqlite3.Connection) -> None:
+    """Let pruned pages go back to the file system (``PRAGMA incremental_vacuum`` after a
+    prune). SQLite takes the mode only before a file's first table: a file made before this
+    keeps ``auto_vacuum=NONE`` (its free pages are reused, never returned) until a one-time
+    ``VACUUM`` (docs/robot-cell.md, Records)."""
+    db.execute("PRAGMA auto_vacuum=INCREMENTAL")
+
+
+def give_back_free_pages(db: sqlite3.Connection) -> None:
+    """Return the free pages of an incremental-vacuum file to the file system (a no-op on a
+    file without it)."""
+    db.execute("PRAGMA incremental_vacuum").fetchall()
 
 
 class Checkpointer:
@@ -52,14 +69,28 @@ class Checkpointer:
     commit of the file system on every fsync); 300 measured better than 100 (checkpoints
     competing with commits for the disk) and than 5000 (a growing WAL). Durability is
     unchanged: a committed row is in the WAL, synced as its writer chose, before and after.
+
+    ``maintain(stop)``, when given, runs in this thread too: once soon after the start and then
+    every ``maintain_every_s``, between checkpoints (the owner's pruning; it should return soon
+    after ``stop`` is set). Its errors are dropped: a prune that fails is retried next time,
+    and must never stop the checkpoints.
     """
 
     def __init__(
-        self, path: str | Path, db: sqlite3.Connection, idle_s: float = 0.1, max_commits: int = 300
+        self,
+        path: str | Path,
+        db: sqlite3.Connection,
+        idle_s: float = 0.1,
+        max_commits: int = 300,
+        maintain: Callable[[threading.Event], object] | None = None,
+        maintain_every_s: float = 3600.0,
     ) -> None:
         db.execute("PRAGMA wal_autocheckpoint=0")
         self.idle_s = idle_s
         self.max_commits = max_commits
+        self.maintain = maintain
+        self.maintain_every_s = maintain_every_s
+        self._next_maintenance = time.monotonic() + min(1.0, maintain_every_s)
         self._conn = sqlite3.connect(str(path), check_same_thread=False, isolation_level=None)
         self._commits = 0  # since the last checkpoint
         self._count_lock = threading.Lock()
@@ -82,7 +113,9 @@ class Checkpointer:
     def _run(self) -> None:
         try:
             while not self._stop.is_set():
-                self._dirty.wait()
+                if not self._dirty.wait(self._maintain_due()):
+                    self._run_maintenance()
+                    continue
                 while not self._stop.is_set():
                     seen = self._commits
                     self._stop.wait(self.idle_s)
@@ -97,8 +130,25 @@ class Checkpointer:
                     self._conn.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchall()
                 except sqlite3.Error:  # busy (another process checkpoints): the next one will
                     pass
+                if self._maintain_due() == 0.0:
+                    self._run_maintenance()
         finally:
             self._conn.close()
+
+    def _maintain_due(self) -> float | None:
+        """Seconds until the next maintenance (0 when due), None without one."""
+        if self.maintain is None:
+            return None
+        return max(0.0, self._next_maintenance - time.monotonic())
+
+    def _run_maintenance(self) -> None:
+        if self.maintain is None or self._stop.is_set():
+            return
+        try:
+            self.maintain(self._stop)
+        except (sqlite3.Error, OSError):
+            pass
+        self._next_maintenance = time.monotonic() + self.maintain_every_s
 
     def close(self) -> None:
         """Stop the thread (idempotent); the last connection to close checkpoints the rest."""
