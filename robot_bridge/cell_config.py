@@ -79,6 +79,24 @@ class ZenohSettings:
 
 
 @dataclass(frozen=True)
+class RecordsSettings:
+    """How long the cell's records keep their rows (``[records]``, static/cells/default.toml).
+
+    Attributes:
+        audit_keep_days: audit rows stay in the log this many days, then move to the day's
+            archive file beside it (``audit-YYYY-MM-DD.db``).
+        command_window_s: a controller accepts a command whose ``ts`` is within this many
+            seconds of its own clock, and keeps its record of a command id that long past
+            both; a command outside it is rejected (docs/robot-cell.md, Protocol).
+        plan_keep_minutes: the planner workers' request record keeps a reply this long.
+    """
+
+    audit_keep_days: float = 90.0
+    command_window_s: float = 86400.0
+    plan_keep_minutes: float = 10.0
+
+
+@dataclass(frozen=True)
 class CellConfig:
     """One robot cell.
 
@@ -96,6 +114,7 @@ class CellConfig:
         ik_max_iterations, ik_tolerance, ik_restarts, collision_margin: reachability bounds.
         walls: bin walls.
         zenoh: network settings.
+        records: how long the audit, command and planner records keep their rows.
         reply_margin_s, valve_timeout_s, liveliness_wait_s: timeouts, seconds.
         seal_threshold_kpa: vacuum at or below which a cup holds a part.
     """
@@ -120,6 +139,7 @@ class CellConfig:
     collision_margin: float
     walls: tuple[Wall, ...]
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
+    records: RecordsSettings = field(default_factory=RecordsSettings)
     reply_margin_s: float = 2.0
     valve_timeout_s: float = 2.0
     liveliness_wait_s: float = 5.0
@@ -202,6 +222,16 @@ class CellConfig:
             raise CellConfigError(
                 f"{source} zenoh.lease_ms: found {zs.lease_ms!r}, expected >= 100"
             )
+        records = RecordsSettings(
+            audit_keep_days=get("records", "audit_keep_days", float, 90.0),
+            command_window_s=get("records", "command_window_s", float, 86400.0),
+            plan_keep_minutes=get("records", "plan_keep_minutes", float, 10.0),
+        )
+        for key in ("audit_keep_days", "command_window_s", "plan_keep_minutes"):
+            if not getattr(records, key) > 0:
+                raise CellConfigError(
+                    f"{source} records.{key}: found {getattr(records, key)!r}, expected > 0"
+                )
         cfg = cls(
             name=name,
             urdf=urdf,
@@ -228,6 +258,7 @@ class CellConfig:
             collision_margin=get("motion", "collision_margin", float, 0.005),
             walls=tuple(walls),
             zenoh=zs,
+            records=records,
             reply_margin_s=get("timeouts", "reply_margin_s", float, 2.0),
             valve_timeout_s=get("timeouts", "valve_s", float, 2.0),
             liveliness_wait_s=get("timeouts", "liveliness_wait_s", float, 5.0),

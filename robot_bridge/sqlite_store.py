@@ -146,7 +146,7 @@ class Checkpointer:
             return
         try:
             self.maintain(self._stop)
-        except (sqlite3.Error, OSError):
+        except Exception:  # retried next time; the checkpoints go on either way
             pass
         self._next_maintenance = time.monotonic() + self.maintain_every_s
 

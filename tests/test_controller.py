@@ -307,7 +307,7 @@ def test_every_hostile_message_gets_a_rejected_reply(cell) -> None:  # type: ign
 def test_an_exception_in_the_server_still_gets_a_rejected_reply(cell) -> None:  # type: ignore[no-untyped-def]
     sim, client = cell
 
-    def broken(cid: str) -> bool:
+    def broken(cid: str, ts: float | None = None) -> bool:
         raise RuntimeError("disk on fire")
 
     sim.arm.server.record.claim = broken  # type: ignore[method-assign]

@@ -84,3 +84,17 @@ def test_records_are_owner_only(tmp_path: Path) -> None:
     finally:
         audit.close()
         record.close()
+
+
+def test_maintenance_runs_in_the_checkpoint_thread_soon_after_the_start(tmp_path: Path) -> None:
+    import threading
+
+    path = tmp_path / "a.db"
+    db = _writer(path)
+    ran = threading.Event()
+    ckpt = Checkpointer(path, db, maintain=lambda stop: ran.set(), maintain_every_s=3600.0)
+    try:
+        assert ran.wait(10.0)
+    finally:
+        ckpt.close()
+        db.close()

@@ -11,7 +11,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from robot_bridge.controllers.command_record import CommandRecord, record_path_for
+from robot_bridge.controllers.command_record import (
+    DEFAULT_WINDOW_S,
+    CommandRecord,
+    record_path_for,
+)
 from robot_bridge.errors import MessageError
 from robot_bridge.protocol.messages import Ack, Message, command_id_of, decode
 
@@ -49,7 +53,9 @@ class CommandServer:
     :func:`~robot_bridge.controllers.command_record.record_path_for` of ``key``, under
     ``$MULTICUP_STATE_DIR``) before it executes, and its ack after; a repeat is answered from
     that record with ``duplicate`` true and never executed again. ``record_size`` is the
-    number of acks cached in memory in front of the file.
+    number of acks cached in memory in front of the file. A command whose ``ts`` is more than
+    ``record_window_s`` from this controller's clock is rejected, never executed (the record
+    keeps ids that long: the cell config's ``[records] command_window_s``).
     """
 
     def __init__(
@@ -63,6 +69,7 @@ class CommandServer:
         limits: dict[str, int] | None = None,
         record_size: int = 10000,
         record_path: str | Path | None = None,
+        record_window_s: float = DEFAULT_WINDOW_S,
     ) -> None:
         self.session = session
         self.key = key
@@ -74,6 +81,7 @@ class CommandServer:
         self.record = CommandRecord(
             record_path if record_path is not None else record_path_for(key),
             cache_size=record_size,
+            window_s=record_window_s,
         )
         # (query, command, claimed here); None wakes the worker to stop.
         self._queue: queue.Queue[tuple[Any, Any, bool] | None] = queue.Queue()
@@ -90,7 +98,7 @@ class CommandServer:
             raw = query.payload.to_bytes() if query.payload is not None else b""
             msg = decode(raw, self.kind, **self.limits)
             cid = msg.id
-            claimed = self.record.claim(msg.id)
+            claimed = self.record.claim(msg.id, getattr(msg, "ts", None))
             if not claimed:
                 done = self.record.get(msg.id)
                 if done is not None:

@@ -84,7 +84,10 @@ class PlannerWorker:
         self.name = name
         self.cells = list(cells or [cell.name])
         self.keys = Keys(self.cells[0])
-        self.record = PlanRecord(record or record_path("+".join(sorted(self.cells))))
+        self.record = PlanRecord(
+            record or record_path("+".join(sorted(self.cells))),
+            keep_s=cell.records.plan_keep_minutes * 60.0,
+        )
         self.wait_s = wait_s
         self.planned: list[str] = []  # request ids this worker answered itself (tests, stats)
         self._frames: dict[tuple[str, str], bytes] = {}

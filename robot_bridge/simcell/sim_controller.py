@@ -68,6 +68,7 @@ class SimController:
         ]
         # The bridge is tracked before commands are served: none is taken without it.
         self._track_bridge()
+        server_options.setdefault("record_window_s", cell.records.command_window_s)
         self.server = CommandServer(
             self.session, cmd_key, kind, execute, self.faults, **server_options
         )
