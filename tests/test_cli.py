@@ -85,6 +85,33 @@ def test_a_reader_that_stops_early_ends_the_output_quietly(tmp_path: Path) -> No
     assert err == ""
 
 
+def test_audit_replay_into_a_reader_that_stops_early_is_quiet(tmp_path: Path) -> None:
+    """`multicup audit replay | head -1`: as for list, status 141 and nothing on stderr."""
+    from robot_bridge.audit import AuditLog
+
+    log = AuditLog(tmp_path / "a.db", keep_days=None)
+    for k in range(300):
+        cid, plan = f"c{k}", f"p{k}"
+        log.append("cycle", {"event": "start"}, plan_id=plan, command_id=cid, sync=False)
+        for step in ("approach", "lift", "place"):
+            ev = {"event": "step", "name": step, "ok": True, "note": "x" * 40}
+            log.append("cycle", ev, plan_id=plan, command_id=cid, sync=False)
+        log.append("cycle", {"event": "end", "ok": True}, plan_id=plan, command_id=cid)
+    log.close()
+    exe = Path(sys.executable).parent / "multicup"
+    proc = subprocess.Popen(
+        [str(exe), "audit", "replay", "--db", str(tmp_path / "a.db")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    assert proc.stdout is not None and proc.stderr is not None
+    assert proc.stdout.readline().startswith(b"cycle c0 ")
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141, err
+    assert err == ""
+
+
 @pytest.mark.parametrize("settle", ["-1", "nan", "11"])
 def test_sim_cell_refuses_a_bad_valve_settle_time(
     settle: str, capsys: pytest.CaptureFixture[str]
