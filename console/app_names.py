@@ -7,12 +7,12 @@ from __future__ import annotations
 import threading
 from typing import TYPE_CHECKING, Any
 
-from console.plan_view import LOCAL
+from console.session.plan_view import LOCAL
 
 if TYPE_CHECKING:
-    from console.control import ControlArbiter
-    from console.operator_session import Mode, OperatorSession, PlanView, Selection
-    from console.panels import Panels
+    from console.access.control import ControlArbiter
+    from console.screen.panels import Panels
+    from console.session.operator_session import Mode, OperatorSession, PlanView, Selection
     from planner import Gripper, PlannerConfig, Scene
     from robot_bridge.bridge import CycleReport, StepReport
     from robot_bridge.cell_config import CellConfig

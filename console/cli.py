@@ -9,9 +9,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from console.client_guard import DEFAULT_MAX_UPLOAD_BYTES
-from console.users_cli import add_users_parser
-from console.worker import PLANNERS
+from console.access.client_guard import DEFAULT_MAX_UPLOAD_BYTES
+from console.access.users_cli import add_users_parser
+from console.session.worker import PLANNERS
 from planner.cli import build_parser, run
 from planner.errors import ConfigError
 from robot_bridge.cli import add_parsers as bridge_parsers
@@ -107,10 +107,10 @@ def add_console_parser(sub: Any) -> None:
 
 
 def _cmd_console(args: Any) -> int:
+    from console.access.logins import LoginPolicy
+    from console.access.users_cli import console_logins
+    from console.access.web_guard import WebGuard
     from console.app import ConsoleApp
-    from console.logins import LoginPolicy
-    from console.users_cli import console_logins
-    from console.web_guard import WebGuard
     from robot_bridge.cell_config import CellConfig
 
     # Who may steer and from which pages, before anything starts: a refusal leaves nothing up.

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 from bridge_helpers import fast_cell, free_port
 
-from console.control import ControlError
-from console.logins import Logins
-from console.operator_session import LOCAL
+from console.access.control import ControlError
+from console.access.logins import Logins
+from console.session.operator_session import LOCAL
 from planner import MulticupError
 from planner.sim.builtin import builtin_scene
 
@@ -294,7 +294,7 @@ def test_a_held_part_and_an_unfinished_cycle_block_approval_until_dealt_with(app
         # An unfinished cycle of an earlier bridge process: shown, and approval waits for it.
         app.bridge.recovery = Recovery("c-9", "p-1", "lift", (), ("arm stopped",), "c-9")
         app.state_changed()
-        # The record's id is outside text: markdown-escaped (console.markup.inert).
+        # The record's id is outside text: markdown-escaped (console.screen.markup.inert).
         text = "unfinished cycle c\\-9 (process ended mid-cycle), last step lift"
         assert text in p.md_alert.content and text in app.md_status.content
         assert p.btn_ack.visible

@@ -20,10 +20,10 @@ from typing import Any
 import pytest
 from bridge_helpers import fast_cell, free_port
 
-from console.logins import AccessError, LoginPolicy, LoginRefusedError, Logins
-from console.users import UsersError, UsersFile, verify_password
-from console.users_cli import FIRST_ROLE, FIRST_USER, console_logins
-from console.web_guard import WebGuard, checked_origin, guarded_serve
+from console.access.logins import AccessError, LoginPolicy, LoginRefusedError, Logins
+from console.access.users import UsersError, UsersFile, verify_password
+from console.access.users_cli import FIRST_ROLE, FIRST_USER, console_logins
+from console.access.web_guard import WebGuard, checked_origin, guarded_serve
 from planner.errors import ConfigError
 
 PASSWORDS = {"alice": "alice-operates", "bob": "bob-only-looks", "erin": "erin-engineers"}

@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 from bridge_helpers import fast_cell, free_port
 
+from console.access.logins import Logins
 from console.headless import CHROMIUM
 from console.headless import FLAGS as ARGS
-from console.logins import Logins
-from console.operator_session import LOCAL
+from console.session.operator_session import LOCAL
 
 SHOTS = (
     Path(os.environ.get("MULTICUP_SCREENSHOTS", ""))

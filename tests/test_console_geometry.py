@@ -1,11 +1,11 @@
-"""The console's drawing geometry (console/geometry.py), without viser."""
+"""The console's drawing geometry (console/screen/geometry.py), without viser."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from console.geometry import circle_segments, disc_basis, most_cups_per_cell
+from console.screen.geometry import circle_segments, disc_basis, most_cups_per_cell
 
 
 def _brute(cells: np.ndarray, counts: np.ndarray) -> list[tuple[tuple[int, ...], int]]:

@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 from bridge_helpers import fast_cell, free_port
 
-from console.gui_values import GuiValueError
-from console.logins import Logins
-from console.operator_session import LOCAL
+from console.access.logins import Logins
+from console.screen.gui_values import GuiValueError
+from console.session.operator_session import LOCAL
 from planner.sim.builtin import builtin_scene
 
 HOLDER, WATCHER = 7, 8

@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 from bridge_helpers import fast_cell, free_port
 
-from console.live import freshness_text
-from console.operator_session import LOCAL
+from console.session.live import freshness_text
+from console.session.operator_session import LOCAL
 from planner import MulticupError
 
 

@@ -22,10 +22,10 @@ from typing import Any
 import pytest
 from bridge_helpers import fast_cell, free_port
 
+from console.access.logins import Logins
 from console.headless import CHROMIUM
 from console.headless import FLAGS as ARGS
-from console.logins import Logins
-from console.operator_session import LOCAL
+from console.session.operator_session import LOCAL
 
 CAP = 1 * 2**20
 PAYLOAD = (

@@ -11,11 +11,11 @@ import time
 import numpy as np
 import pytest
 
-from console import explain
-from console.control import ControlArbiter, ControlError, ControlState
-from console.explain import ranked_table, stage_table, why_no_multi_text
-from console.panels import held_text, recovery_text, status_line
-from console.worker import PlanWorker
+from console.access.control import ControlArbiter, ControlError, ControlState
+from console.screen import explain
+from console.screen.explain import ranked_table, stage_table, why_no_multi_text
+from console.screen.panels import held_text, recovery_text, status_line
+from console.session.worker import PlanWorker
 from planner import Gripper, PlannerConfig, plan
 from planner.sim.builtin import builtin_scene
 from planner.sim.editing import remove_picked
@@ -87,8 +87,8 @@ def test_remove_picked_takes_the_objects_out() -> None:
 
 
 def shown(markdown: str) -> str:
-    """What a reader sees of markdown holding :func:`console.markup.inert` text: its backslash
-    escapes and entities resolved, its word joiners gone."""
+    """What a reader sees of markdown holding :func:`console.screen.markup.inert` text: its
+    backslash escapes and entities resolved, its word joiners gone."""
     text = re.sub(r"\\([!-/:-@\[-`{-~])", r"\1", markdown)
     return html.unescape(text).replace("\u2060", "")
 

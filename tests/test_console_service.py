@@ -13,15 +13,15 @@ import numpy as np
 import pytest
 from bridge_helpers import fast_cell, free_port
 
-from console.explain import ranked_table, stage_table, why_no_multi_text
-from console.operator_session import LOCAL
-from console.service_planner import (
+from console.screen.explain import ranked_table, stage_table, why_no_multi_text
+from console.session.operator_session import LOCAL
+from console.session.service_planner import (
     PlannerServiceError,
     ServicePlanner,
     config_overrides,
     result_from_reply,
 )
-from console.worker import PlanJob, plan_in_process
+from console.session.worker import PlanJob, plan_in_process
 from planner import Gripper, MulticupError, PlannerConfig, plan
 from planner.sim.builtin import builtin_scene
 from robot_bridge.errors import BridgeError
@@ -61,7 +61,7 @@ def wait_for(cond: Callable[[], Any], timeout: float = 60.0) -> Any:
 def test_a_reply_becomes_the_in_process_result(scene_name: str) -> None:
     job = job_for(scene_name)
     local = plan(job.scene, job.gripper, job.config)
-    from console.service_planner import local_artifacts
+    from console.session.service_planner import local_artifacts
 
     remote = result_from_reply(reply_for(job), job, local_artifacts(job.scene, job.config))
     assert remote.kind == local.kind and remote.reason == local.reason

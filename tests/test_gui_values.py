@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from console.gui_values import GuiValueError, choice, flag, number, whole
+from console.screen.gui_values import GuiValueError, choice, flag, number, whole
 from planner import MulticupError
 
 

@@ -86,37 +86,36 @@ BRIDGE_CONSOLE_LAYERS: dict[str, int] = {
     # The commands, and the package's face (Bridge, SimCell, ... by name).
     "robot_bridge.cli": 27,
     "robot_bridge": 28,
-    # console sits on both. Values and guards: no session, no viser.
-    "console.markup": 40,
-    "console.latest": 40,
+    # console sits on both; its sub-packages are access/ (who may steer), session/ (the
+    # operator session, no viser) and screen/ (what is drawn), their modules in layers.
+    # Values and guards: no session, no viser; the old paths' table.
+    "console._moved": 40,
     "console.headless": 40,
-    "console.geometry": 40,
-    "console.gui_values": 40,
-    "console.control": 40,
-    "console.users": 40,
-    "console.web_guard": 40,
-    "console.client_guard": 40,
-    "console.scene_loading": 40,
+    "console.access": 40,  # users, control, web_guard, client_guard
+    "console.session": 40,  # latest, scene_loading
+    "console.screen": 40,  # markup, geometry, gui_values
     # The planner thread, the camera feed, the explanations and the 3D layers.
-    "console.worker": 41,
-    "console.live": 41,
-    "console.explain": 41,
-    "console.layers": 41,
+    "console.session.worker": 41,
+    "console.session.live": 41,
+    "console.screen.explain": 41,
+    "console.screen.layers": 41,
     # A plan on screen, the planner service as a planner, who is logged in.
-    "console.plan_view": 42,
-    "console.service_planner": 42,
-    "console.logins": 43,
+    "console.session.plan_view": 42,
+    "console.session.service_planner": 42,
+    "console.access.logins": 43,
     # The operator session, in its three layers.
-    "console.session_core": 44,
-    "console.session_planning": 45,
-    "console.operator_session": 46,
-    # The screen: widgets, the login folder, the app's names, the app.
-    "console.panels": 47,
-    "console.login_panel": 47,
+    "console.session.session_core": 44,
+    "console.session.session_planning": 45,
+    "console.session.operator_session": 46,
+    # The screen: widgets, the login folder; the app's names, drawing and wiring; the app.
+    "console.screen.panels": 47,
+    "console.screen.login_panel": 47,
     "console.app_names": 47,
+    "console.app_drawing": 47,
+    "console.app_wiring": 47,
     "console.app": 48,
     # The commands, and the package's face.
-    "console.users_cli": 49,
+    "console.access.users_cli": 49,
     "console.cli": 49,
     "console": 50,
 }
@@ -280,6 +279,18 @@ def test_only_sim_and_learn_import_mujoco_and_matplotlib():
             if target.split(".")[0] in HEAVY:
                 bad.append(f"{name}:{line} imports {target}")
     assert not bad, "mujoco or matplotlib outside planner.sim and planner.learn:\n" + "\n".join(bad)
+
+
+def test_the_console_session_never_imports_viser():
+    """The operator session runs without viser (tests, scripts, ``multicup plan``)."""
+    bad = [
+        f"{name}:{line} imports {target}"
+        for name, imports in IMPORTS.items()
+        if name.startswith("console.session")
+        for target, line in imports
+        if target.split(".")[0] == "viser"
+    ]
+    assert not bad, "viser in console.session:\n" + "\n".join(bad)
 
 
 def test_the_walk_sees_nested_typing_and_relative_imports(tmp_path):

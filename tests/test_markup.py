@@ -14,10 +14,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from markdown_it import MarkdownIt
 
-from console.control import ControlState
-from console.explain import stage_table, why_no_multi_text
-from console.markup import MAX_CHARS, code_block, inert
-from console.panels import cycle_text, recovery_text, selection_text, status_line
+from console.access.control import ControlState
+from console.screen.explain import stage_table, why_no_multi_text
+from console.screen.markup import MAX_CHARS, code_block, inert
+from console.screen.panels import cycle_text, recovery_text, selection_text, status_line
 from planner import PlannerConfig
 from robot_bridge.bridge import Recovery
 
@@ -49,7 +49,7 @@ def fake(**attributes: Any) -> Any:
 
 def line(text: str) -> str:
     """What a reader should see of ``text``: one line, control and bidi characters as U+FFFD
-    (the spec of :mod:`console.markup`, written out again)."""
+    (the spec of :mod:`console.screen.markup`, written out again)."""
     s = re.sub(r"\r\n|[\n\r\v\f\x85\u2028\u2029]", " ", text).replace("\t", " ")
     bidi = "\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069"
     return "".join(
@@ -179,7 +179,7 @@ def test_an_unreachable_reason_is_text() -> None:
 
 
 def test_a_planner_workers_id_is_text() -> None:
-    from console.app import _planned_by
+    from console.app_drawing import _planned_by
 
     html = MD.render(_planned_by(fake(artifacts=fake(worker=HOSTILE))))
     assert "<iframe" not in html and "&lt;iframe" in html

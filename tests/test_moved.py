@@ -1,5 +1,6 @@
-"""robot_bridge/_moved.py: every old module path still imports, as the same module object as
-its new path, with a DeprecationWarning naming the new path; the public paths do not warn."""
+"""robot_bridge/_moved.py and console/_moved.py: every old module path still imports, as the
+same module object as its new path, with a DeprecationWarning naming the new path; the public
+paths do not warn."""
 
 from __future__ import annotations
 
@@ -12,9 +13,11 @@ from pathlib import Path
 
 import pytest
 
-from robot_bridge._moved import MOVED
+from console._moved import MOVED as CONSOLE_MOVED
+from robot_bridge._moved import MOVED as BRIDGE_MOVED
 
 PACKAGE = Path(__file__).resolve().parents[1] / "robot_bridge"
+MOVED = {**BRIDGE_MOVED, **CONSOLE_MOVED}
 
 
 def _path_of(module: str) -> Path:
@@ -48,6 +51,12 @@ def test_from_import_of_an_old_path() -> None:
         from robot_bridge.pick_sequence import Sequence
     assert OldError is CycleStoppedError
     assert Sequence is importlib.import_module("robot_bridge.cycle.pick_sequence").Sequence
+    from console.session.operator_session import OperatorSession
+
+    sys.modules.pop("console.operator_session", None)
+    with pytest.warns(DeprecationWarning, match="console.session.operator_session"):
+        from console.operator_session import OperatorSession as Old
+    assert Old is OperatorSession
 
 
 @pytest.mark.parametrize(
@@ -57,6 +66,8 @@ def test_from_import_of_an_old_path() -> None:
         ("robot_bridge.audit", "AuditLog"),
         ("robot_bridge.cell_config", "CellConfig"),
         ("robot_bridge.sim", "SimCell"),
+        ("console.app", "ConsoleApp"),
+        ("console.session.operator_session", "OperatorSession"),
     ],
 )
 def test_public_paths_are_real_modules(module: str, name: str) -> None:
@@ -69,12 +80,14 @@ def test_public_paths_are_real_modules(module: str, name: str) -> None:
 
 
 def test_package_names_come_from_new_paths() -> None:
+    import console
     import robot_bridge
 
     with warnings.catch_warnings(record=True) as got:
         warnings.simplefilter("always")
-        for name in robot_bridge.__all__:
-            getattr(robot_bridge, name)
+        for package in (robot_bridge, console):
+            for name in package.__all__:
+                getattr(package, name)
     assert not [w for w in got if "has moved to" in str(w.message)]
 
 
@@ -91,4 +104,15 @@ def test_nothing_in_the_project_uses_an_old_path() -> None:
                 elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
                     names = [node.module, *(f"{node.module}.{a.name}" for a in node.names)]
                 users += [f"{path.name}:{node.lineno} {n}" for n in names if n in MOVED]
-    assert not users, "old robot_bridge paths in use:\n" + "\n".join(users)
+    assert not users, "old robot_bridge or console paths in use:\n" + "\n".join(users)
+
+
+def test_docs_name_no_old_console_path() -> None:
+    old = re.compile(r"\bconsole[./](" + "|".join(m.split(".")[1] for m in CONSOLE_MOVED) + r")\b")
+    found = [
+        f"{path.name}: {m.group(0)}"
+        for path in [PACKAGE.parent / "README.md", *sorted((PACKAGE.parent / "docs").glob("*.md"))]
+        if path.name != "changelog.md"  # the history names the paths as they were
+        for m in old.finditer(path.read_text())
+    ]
+    assert not found, "old console paths in the docs:\n" + "\n".join(found)

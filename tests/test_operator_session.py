@@ -17,9 +17,15 @@ from typing import Any
 import numpy as np
 import pytest
 
-from console.control import ControlError
-from console.logins import Logins
-from console.operator_session import LOCAL, Notice, OperatorSession, SessionListener, load_source
+from console.access.control import ControlError
+from console.access.logins import Logins
+from console.session.operator_session import (
+    LOCAL,
+    Notice,
+    OperatorSession,
+    SessionListener,
+    load_source,
+)
 from planner import Gripper, MulticupError
 from robot_bridge.cell_config import CellConfig
 from robot_bridge.errors import BridgeError

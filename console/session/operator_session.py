@@ -4,11 +4,11 @@ One session per console process. It holds the plan on screen and its selection, 
 token, the mode, the pick cycle thread, the gripper and the scene, and it enforces the rules:
 
 * **Only the holder steers, and only a logged-in operator or engineer may hold control**
-  (:mod:`console.logins`; what is planned is an engineer's). Selection (Next/Previous,
+  (:mod:`console.access.logins`; what is planned is an engineer's). Selection (Next/Previous,
   Grasp #, a click in 3D), the scene, an upload, the gripper, the planner parameters,
   Re-plan, Approve, Reject, auto mode, releasing the e-stop, Place/Release of a held part and
   acknowledging a recovery all need control; a watcher's attempt raises
-  :class:`~console.control.ControlError` and changes nothing. Anyone who sees the page may
+  :class:`~console.access.control.ControlError` and changes nothing. Anyone who sees the page may
   press the e-stop, logged in or not.
 * **An approval is bound to what the holder saw**: the plan id, the grasp index and the grasp
   itself go to the bridge, which records a hash and refuses an execution of anything else.
@@ -24,14 +24,14 @@ token, the mode, the pick cycle thread, the gripper and the scene, and it enforc
 * **A held part or an unfinished cycle blocks approval** until the holder places or releases
   the part, or acknowledges the recovery.
 
-The screen (console.app with console.panels) listens through :class:`SessionListener`.
+The screen (console.app with console.screen.panels) listens through :class:`SessionListener`.
 Client ids are viser's; :data:`LOCAL` is the console process's own operator (scripts, tests).
 
-The session is three layers, one module each: :mod:`console.session_core` (state, control
-and the mode), :mod:`console.session_planning` (what is planned, the plan on screen and its
+The session is three layers, one module each: :mod:`console.session.session_core` (state, control
+and the mode), :mod:`console.session.session_planning` (what is planned, the plan on screen and its
 selection) and this module (approval, the pick cycle, auto mode, a held part, recovery and the
-e-stop). Its values live in :mod:`console.plan_view` and :mod:`console.scene_loading`; the
-names are re-exported here, where they always were.
+e-stop). Its values live in :mod:`console.session.plan_view` and
+:mod:`console.session.scene_loading`; the names are re-exported here, where they always were.
 """
 
 from __future__ import annotations
@@ -43,12 +43,19 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from console.gui_values import choice
-from console.plan_view import LOCAL, Notice, PlanView, Selection, SessionListener, session_name
-from console.scene_loading import GENERATED_CAMERA_HEIGHT, load_source, scene_after_pick
-from console.session_core import Mode, same_config
-from console.session_planning import AUTO_LOOKAHEAD, PlanningSession
-from console.worker import PlanJob
+from console.screen.gui_values import choice
+from console.session.plan_view import (
+    LOCAL,
+    Notice,
+    PlanView,
+    Selection,
+    SessionListener,
+    session_name,
+)
+from console.session.scene_loading import GENERATED_CAMERA_HEIGHT, load_source, scene_after_pick
+from console.session.session_core import Mode, same_config
+from console.session.session_planning import AUTO_LOOKAHEAD, PlanningSession
+from console.session.worker import PlanJob
 from planner import MulticupError, PlanResult, Scene
 from planner.result import Grasp
 
@@ -82,8 +89,8 @@ class OperatorSession(PlanningSession):
     :func:`load_source` gave for ``source``; ``sim``: the embedded simulated cell or None;
     ``reach``: the console's own reachability check (not the bridge's: Pinocchio data is not
     shared between threads); ``planner``: what plans (in-process by default, or a
-    :class:`console.service_planner.ServicePlanner`). Call :meth:`start` once the listener is
-    in place.
+    :class:`console.session.service_planner.ServicePlanner`). Call :meth:`start` once the
+    listener is in place.
     """
 
     def _on_plan(

@@ -3,7 +3,7 @@
 A login belongs to one browser connection (viser's client id): a reload or a second tab
 logs in again. It ends when the browser logs out or disconnects, after ``idle_s`` without a
 steering action, after ``lifetime_s`` whatever the activity, or when the users file no longer
-has that user with that role and password. :class:`~console.session_core.SessionCore` asks
+has that user with that role and password. :class:`~console.session.session_core.SessionCore` asks
 :meth:`Logins.require` before every steering action (the check is server-side: the widgets
 are shared by every browser and prove nothing) and ends expired logins, releasing their
 control, through :meth:`Logins.expire`.
@@ -16,8 +16,8 @@ What each role may do (``require(client, action, role)`` names the least role):
 * *engineer*: also the scene, an upload, the gripper, the affordance map and the planner
   parameters.
 
-:data:`~console.plan_view.LOCAL` (the console process's own operator: scripts, tests) needs no
-login. A console made with :meth:`Logins.dev_mode` (``multicup console --dev``, loopback only)
+:data:`~console.session.plan_view.LOCAL` (the console process's own operator: scripts, tests) needs
+no login. A console made with :meth:`Logins.dev_mode` (``multicup console --dev``, loopback only)
 asks no browser to log in and lets each steer as an engineer would.
 
 Failed logins are limited per browser and for the whole console (a new connection is a new
@@ -35,9 +35,17 @@ from collections import OrderedDict, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
-from console.control import ControlError
-from console.plan_view import LOCAL, session_name
-from console.users import NAME_RE, Role, User, UsersFile, hash_password, role_rank, verify_password
+from console.access.control import ControlError
+from console.access.users import (
+    NAME_RE,
+    Role,
+    User,
+    UsersFile,
+    hash_password,
+    role_rank,
+    verify_password,
+)
+from console.session.plan_view import LOCAL, session_name
 from planner.errors import ConfigError
 
 _MAX_TRACKED = 1024
@@ -46,7 +54,7 @@ _MAX_TRACKED = 1024
 
 class AccessError(ControlError):
     """A browser's login does not allow the action: not logged in, expired, or a role that
-    may not. A :class:`~console.control.ControlError`, so every caller that shows a control
+    may not. A :class:`~console.access.control.ControlError`, so every caller that shows a control
     refusal shows this one too."""
 
 

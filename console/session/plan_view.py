@@ -10,7 +10,7 @@ from planner import Gripper, PlanResult
 from planner.result import Grasp
 
 if TYPE_CHECKING:
-    from console.worker import PlanJob
+    from console.session.worker import PlanJob
     from robot_bridge.reachability import Reach
 
 LOCAL = -1
@@ -21,7 +21,7 @@ def session_name(client: int) -> str:
     """The operator session recorded with an action of a browser nobody is logged in on:
     ``browser-<id>``, or ``console`` for :data:`LOCAL`. Never ``browser--1``: a pick is always
     traceable. With a login the session names the person too
-    (:attr:`console.logins.Login.session_name`, ``alice (operator) browser-3``)."""
+    (:attr:`console.access.logins.Login.session_name`, ``alice (operator) browser-3``)."""
     return "console" if client == LOCAL else f"browser-{client}"
 
 
@@ -76,7 +76,7 @@ class Selection:
 @dataclass(frozen=True)
 class Notice:
     """A message for the operators, shown as a notification: its title and body are plain text
-    in the browser (never markdown or HTML; see :mod:`console.markup`), so they carry outside
+    in the browser (never markdown or HTML; see :mod:`console.screen.markup`), so they carry outside
     strings as they are.
 
     Attributes:

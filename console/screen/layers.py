@@ -2,7 +2,7 @@
 
 The planner works in the camera frame; everything here is mapped by the cell's camera-to-base
 transform so that the tote, the arm and the grasps share one z-up world. The shapes and
-colours are in :mod:`console.geometry` (re-exported here).
+colours are in :mod:`console.screen.geometry` (re-exported here).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from console.geometry import (
+from console.screen.geometry import (
     affordance_colors,
     circle_segments,
     disc_mesh,

@@ -2,9 +2,9 @@
 and Audit tabs.
 
 The text functions are pure (testable without a browser); every value in them that comes from
-outside the process goes through :func:`console.markup.inert`. :class:`Panels` builds the viser
-widgets and writes them, and reads them back checked against the console's own options and
-ranges (:mod:`console.gui_values`). viser GUI widgets are shared by all browsers, so a
+outside the process goes through :func:`console.screen.markup.inert`. :class:`Panels` builds the
+viser widgets and writes them, and reads them back checked against the console's own options and
+ranges (:mod:`console.screen.gui_values`). viser GUI widgets are shared by all browsers, so a
 watcher's change to one is undone by :meth:`Panels.restore`, which writes the session's state
 back; the handlers compare with that state first, so the write-back does not loop.
 """
@@ -16,15 +16,15 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from console.control import ControlState
-from console.gui_values import choice, flag, number, whole
-from console.layers import LAYERS
-from console.markup import inert
+from console.access.control import ControlState
+from console.screen.gui_values import choice, flag, number, whole
+from console.screen.layers import LAYERS
+from console.screen.markup import inert
 from planner import PlannerConfig, PlanResult
 from planner.gripper import Gripper, preset_names
 
 if TYPE_CHECKING:
-    from console.operator_session import OperatorSession, Selection
+    from console.session.operator_session import OperatorSession, Selection
     from robot_bridge.bridge import CycleReport, StepReport
     from robot_bridge.protocol.messages import ValveState
 
@@ -232,7 +232,7 @@ class Panels:
 
     def read_config(self, base: PlannerConfig) -> PlannerConfig:
         """``base`` with the parameters the widgets show, each checked against its slider's
-        range or its dropdown's choices (:class:`~console.gui_values.GuiValueError`)."""
+        range or its dropdown's choices (:class:`~console.screen.gui_values.GuiValueError`)."""
         label, lo, hi, _ = SLIDERS["sl_mincups"]
         return base.with_(
             voxel_size=self._slider("sl_voxel") / 1000.0,
@@ -246,7 +246,7 @@ class Panels:
 
     def grasp_number(self, count: int) -> int:
         """The 0-based grasp the Grasp # field asks for, checked against the ``count`` ranked
-        grasps (:class:`~console.gui_values.GuiValueError`)."""
+        grasps (:class:`~console.screen.gui_values.GuiValueError`)."""
         return whole("Grasp #", self.num_grasp.value, 1, max(count, 1)) - 1
 
     def hits_of(self) -> str:

@@ -1,6 +1,6 @@
 """``multicup console users add|list|remove|passwd`` and who may log in when the console starts.
 
-The users file is :mod:`console.users`'s; changes are made under an advisory lock (two
+The users file is :mod:`console.access.users`'s; changes are made under an advisory lock (two
 ``users add`` at once both land) and a running console sees them at its next action.
 
 When ``multicup console`` starts (:func:`console_logins`):
@@ -27,9 +27,9 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from console.logins import LoginPolicy, Logins
-from console.users import ROLES, UsersError, UsersFile, default_users_path
-from console.web_guard import is_loopback
+from console.access.logins import LoginPolicy, Logins
+from console.access.users import ROLES, UsersError, UsersFile, default_users_path
+from console.access.web_guard import is_loopback
 from planner.errors import ConfigError
 
 FIRST_USER = "operator"

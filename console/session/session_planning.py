@@ -1,9 +1,9 @@
 """The operator session's planning: what is planned (scene, live frame, affordance map,
 gripper, parameters), the plan on screen and its selection.
 
-Every change here is the holder's (a watcher's raises :class:`~console.control.ControlError`
+Every change here is the holder's (a watcher's raises :class:`~console.access.control.ControlError`
 and changes nothing); what is planned (scene, upload, gripper, affordance map, parameters) is
-an engineer's, selecting and re-planning an operator's too (:mod:`console.logins`). Each
+an engineer's, selecting and re-planning an operator's too (:mod:`console.access.logins`). Each
 change re-plans at once, off the UI thread; a newer request supersedes an older one. A failed
 plan is shown and blocks approval until a plan succeeds.
 """
@@ -16,11 +16,11 @@ from typing import Any
 
 import numpy as np
 
-from console.gui_values import choice
-from console.plan_view import PlanView, Selection
-from console.scene_loading import load_source
-from console.session_core import SessionCore, same_config
-from console.worker import PlanJob
+from console.screen.gui_values import choice
+from console.session.plan_view import PlanView, Selection
+from console.session.scene_loading import load_source
+from console.session.session_core import SessionCore, same_config
+from console.session.worker import PlanJob
 from planner import Gripper, MulticupError, PlannerConfig, PlanResult, Scene
 from planner.gripper import preset_names
 from planner.sources.resolve import read_upload
@@ -48,7 +48,7 @@ def checked_affordance(name: str) -> str:
 
 
 class PlanningSession(SessionCore):
-    """Planning and selection on top of :class:`~console.session_core.SessionCore`."""
+    """Planning and selection on top of :class:`~console.session.session_core.SessionCore`."""
 
     AFFORDANCES = ("scene", "analytic", "learned")
 
@@ -229,8 +229,9 @@ class PlanningSession(SessionCore):
 
     def check_upload(self, client: int) -> None:
         """Raise unless ``client`` may upload a scene now: what :meth:`upload` checks before
-        reading, asked too when a transfer starts (:class:`console.client_guard.UploadGuard`),
-        so a refused browser's bytes are never buffered."""
+        reading, asked too when a transfer starts
+        (:class:`console.access.client_guard.UploadGuard`), so a refused browser's bytes are
+        never buffered."""
         self._steer(client, "upload a scene", "engineer")
         self._check_not_live("upload a scene")
         self._check_idle("upload a scene")

@@ -1,6 +1,6 @@
 """The console planning through the cell's planner service (``--planner zenoh``).
 
-A :class:`ServicePlanner` is a :data:`console.worker.Planner`: it sends the job as a
+A :class:`ServicePlanner` is a :data:`console.session.worker.Planner`: it sends the job as a
 ``plan_request`` (:mod:`robot_bridge.service.planner_service`) and turns the ``plan_reply`` back
 into a :class:`~planner.PlanResult`, so the screens are those of the in-process planner. What the
 reply carries (the ranked grasps exactly as ``multicup plan --json`` writes them, the trace,
@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from console.worker import PlanJob
+from console.session.worker import PlanJob
 from planner import MulticupError, PlannerConfig, PlanResult, Scene
 from planner.result import RankedCandidates, StageTrace
 from planner.stages.clustering import Clusters, cluster_points

@@ -4,9 +4,10 @@
 plan on screen, the scene, the cycle thread) and decides control: one holder at a time, a
 queue of browsers that asked, the operator dead-man (auto mode belongs to the browser that
 switched it on and stops, recorded, when that browser no longer holds control) and, before
-control, the role: every steering action asks :class:`~console.logins.Logins` first (who is
-logged in on that browser, with which role; see :mod:`console.logins`). Planning
-(:mod:`console.session_planning`) and picking (:mod:`console.operator_session`) build on it.
+control, the role: every steering action asks :class:`~console.access.logins.Logins` first (who is
+logged in on that browser, with which role; see :mod:`console.access.logins`). Planning
+(:mod:`console.session.session_planning`) and picking
+(:mod:`console.session.operator_session`) build on it.
 """
 
 from __future__ import annotations
@@ -18,15 +19,15 @@ from abc import ABC, abstractmethod
 from dataclasses import fields
 from typing import TYPE_CHECKING, Any, Literal
 
-from console.control import ControlArbiter
-from console.logins import Login, LoginRefusedError, Logins
-from console.plan_view import Notice, PlanView, SessionListener
-from console.worker import PlanJob, Planner, PlanWorker, plan_in_process
+from console.access.control import ControlArbiter
+from console.access.logins import Login, LoginRefusedError, Logins
+from console.session.plan_view import Notice, PlanView, SessionListener
+from console.session.worker import PlanJob, Planner, PlanWorker, plan_in_process
 from planner import Gripper, MulticupError, PlannerConfig, PlanResult, Scene
 from planner.result import Grasp
 
 if TYPE_CHECKING:
-    from console.users import Role
+    from console.access.users import Role
     from robot_bridge.audit import AuditLog
     from robot_bridge.bridge import Bridge, CycleReport, StepReport
     from robot_bridge.cell_config import CellConfig
@@ -48,11 +49,12 @@ def same_config(a: PlannerConfig, b: PlannerConfig) -> bool:
 
 
 class SessionCore(ABC):
-    """The session's state, control and mode; see :class:`console.operator_session.OperatorSession`
-    for the arguments. ``planner`` plans a job (in-process by default, or a
-    :class:`console.service_planner.ServicePlanner`). ``logins``: who may steer from which
-    browser (:class:`~console.logins.Logins`); None: nobody can log in, so browsers may only
-    look and press E-STOP (:data:`~console.plan_view.LOCAL` always may act)."""
+    """The session's state, control and mode; see
+    :class:`console.session.operator_session.OperatorSession` for the arguments. ``planner``
+    plans a job (in-process by default, or a
+    :class:`console.session.service_planner.ServicePlanner`). ``logins``: who may steer from
+    which browser (:class:`~console.access.logins.Logins`); None: nobody can log in, so browsers
+    may only look and press E-STOP (:data:`~console.session.plan_view.LOCAL` always may act)."""
 
     def __init__(
         self,
@@ -177,21 +179,22 @@ class SessionCore(ABC):
     def who(self, client: int) -> str:
         """The session recorded with ``client``'s actions: ``alice (operator) browser-3``,
         ``browser-3`` (not logged in, or --dev) or ``console``
-        (:data:`~console.plan_view.LOCAL`)."""
+        (:data:`~console.session.plan_view.LOCAL`)."""
         return self.logins.session_name(client)
 
     def _steer(self, client: int, action: str, role: Role = "operator") -> None:
         """Raise unless ``client`` may do ``action``: logged in with ``role`` (or higher; see
-        :mod:`console.logins`) and holding control. Expired logins end (and lose control)
+        :mod:`console.access.logins`) and holding control. Expired logins end (and lose control)
         first, so an expired browser is told so."""
         self.expire_logins()
         self.logins.require(client, action, role)
         self.arbiter.check(client, action)
 
     def login(self, client: int, user: str, password: str) -> Login:
-        """``client`` logs in (recorded, refusals too: :class:`~console.logins.LoginRefusedError`
-        says the same whether the user exists or not). Logging in as someone else on a browser
-        that held control releases it: control was the other person's."""
+        """``client`` logs in (recorded, refusals too:
+        :class:`~console.access.logins.LoginRefusedError` says the same whether the user exists or
+        not). Logging in as someone else on a browser that held control releases it: control was the
+        other person's."""
         try:
             new, old = self.logins.login(client, user, password)
         except LoginRefusedError as exc:
@@ -226,8 +229,9 @@ class SessionCore(ABC):
         self.listener.login_changed(client)
 
     def expire_logins(self) -> None:
-        """End the logins past their idle time or lifetime (see :class:`~console.logins.Logins`);
-        called before every steering action and by the screen's status loop."""
+        """End the logins past their idle time or lifetime (see
+        :class:`~console.access.logins.Logins`); called before every steering action and by the
+        screen's status loop."""
         for login, why in self.logins.expire():
             self._login_ended(login, why)
             self._tell(login.client, "Logged out", f"{why}; log in again to steer")
@@ -258,7 +262,7 @@ class SessionCore(ABC):
     # -- control ---------------------------------------------------------------------------
     def take_control(self, client: int) -> bool:
         """Take control if free (True); otherwise the request is queued and the holder asked.
-        Only an operator or engineer may (see :mod:`console.logins`)."""
+        Only an operator or engineer may (see :mod:`console.access.logins`)."""
         self.expire_logins()
         self.logins.require(client, "take control", "operator")
         got = self.arbiter.request(client)

@@ -195,7 +195,7 @@ def guarded_serve(guard: WebGuard, host: str, port: int) -> Iterator[None]:
             ws_server.serve = original  # type: ignore[misc]
     if not calls:
         raise GuardNotInstalledError(
-            "console.web_guard: the viser server did not start through "
+            "console.access.web_guard: the viser server did not start through "
             "websockets.asyncio.server.serve, so its websocket has no origin check; this guard "
             "is written for viser 1.1.1"
         )

@@ -10,7 +10,7 @@ its owner only (0600: the hashes are offline-guessable, like ``/etc/shadow``)::
 
 Passwords are hashed with the standard library's scrypt (memory-hard, a fresh 16-byte salt
 each) and compared in constant time. Roles, from least to most: *viewer* looks, *operator*
-steers a pick, *engineer* also changes what is planned (see :mod:`console.logins`).
+steers a pick, *engineer* also changes what is planned (see :mod:`console.access.logins`).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Built with ``client.gui``, so only that browser has it: what is typed never reaches another
 browser, and a press carries that browser's id. The panel decides nothing: the press goes to
-:meth:`console.session_core.SessionCore.login` / ``logout`` (through the app's guard, which
+:meth:`console.session.session_core.SessionCore.login` / ``logout`` (through the app's guard, which
 shows a refusal), and :meth:`show` writes what the session says back.
 """
 
@@ -11,8 +11,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from console.logins import Login
-from console.markup import inert
+from console.access.logins import Login
+from console.screen.markup import inert
 
 NOT_LOGGED_IN = (
     "Not logged in: you may look and press **E-STOP**. Log in to steer (take control, "

@@ -1,7 +1,7 @@
 """Planning off the UI's event loop: one worker thread; a newer request supersedes an older.
 
 What plans a job is pluggable: :func:`plan_in_process` (the default) or a planner service
-client (:class:`console.service_planner.ServicePlanner`); the screens get a
+client (:class:`console.session.service_planner.ServicePlanner`); the screens get a
 :class:`~planner.PlanResult` either way.
 """
 
@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from console.latest import Newest
+from console.session.latest import Newest
 from planner import Gripper, PlannerConfig, PlanResult, Scene, plan
 
 

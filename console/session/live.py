@@ -9,7 +9,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from console.latest import Newest
+from console.session.latest import Newest
 from robot_bridge.protocol.frames import DepthFrame, FrameError, decode_frame
 from robot_bridge.protocol.keys import Keys
 

@@ -2,7 +2,7 @@
 
 A plan may come from the planner service (another process, over Zenoh): its stage names, the
 reasons counted in a stage's detail, the kind and the reason text are outside strings and go
-through :func:`console.markup.inert`; counts are formatted as numbers.
+through :func:`console.screen.markup.inert`; counts are formatted as numbers.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from __future__ import annotations
 import numbers
 import warnings
 
-from console.markup import inert
+from console.screen.markup import inert
 from planner import PlanResult
 from planner.config import PlannerConfig
 
@@ -143,6 +143,8 @@ def ranked_table(
 def why_no_multi(result: PlanResult, config: PlannerConfig) -> str:
     """Deprecated name of :func:`why_no_multi_text` (kept for one release)."""
     warnings.warn(
-        "console.explain.why_no_multi is now why_no_multi_text", DeprecationWarning, stacklevel=2
+        "console.screen.explain.why_no_multi is now why_no_multi_text",
+        DeprecationWarning,
+        stacklevel=2,
     )
     return why_no_multi_text(result, config)
