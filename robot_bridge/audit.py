@@ -180,11 +180,17 @@ class Event:
 class AuditLog:
     """Append-only event log in one SQLite file (thread-safe).
 
-    ``keep_days``: rows older than this are moved to the archives (:meth:`archive_old`), at
-    the start and then hourly, in the checkpoint thread; None keeps every row in the log.
+    ``keep_days``: rows older than this are moved to the archives (:meth:`archive_old`), soon
+    after the start and then every ``archive_every_s``, in the checkpoint thread (0: only when
+    :meth:`archive_old` is called); ``keep_days`` None keeps every row in the log.
     """
 
-    def __init__(self, path: str | Path, keep_days: float | None = DEFAULT_KEEP_DAYS) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        keep_days: float | None = DEFAULT_KEEP_DAYS,
+        archive_every_s: float = 3600.0,
+    ) -> None:
         if keep_days is not None and not keep_days > 0:
             raise ValueError(f"audit keep_days: found {keep_days!r}, expected > 0 or None")
         self.path = Path(path)
@@ -197,8 +203,8 @@ class AuditLog:
         self._checkpointer = Checkpointer(
             self.path,
             self._db,
-            maintain=self._maintain if keep_days is not None else None,
-            maintain_every_s=3600.0,
+            maintain=self._maintain if keep_days and archive_every_s else None,
+            maintain_every_s=archive_every_s,
         )
 
     def _migrate(self) -> None:
@@ -407,11 +413,14 @@ class AuditLog:
         cutoff = (time.time() if now is None else now) - self.keep_days * 86400.0
         moved = 0
         after = 0
-        while stop is None or not stop.is_set():
+        done = False
+        while not done and (stop is None or not stop.is_set()):
+            # The oldest rows first, up to the first one inside the window: rows are appended
+            # in time order, so this reads the rows to move and one more, never the whole log.
             with self._lock:
                 rows = self._db.execute(
-                    f"SELECT {_COLUMNS} FROM events WHERE seq > ? AND ts < ? ORDER BY seq LIMIT ?",
-                    (after, cutoff, ARCHIVE_BATCH),
+                    f"SELECT {_COLUMNS} FROM events WHERE seq > ? ORDER BY seq LIMIT ?",
+                    (after, ARCHIVE_BATCH),
                 ).fetchall()
                 keep_cycles = {r[0] for r in self._db.execute("SELECT cycle_id FROM open_cycles")}
                 keep_plans = {
@@ -420,6 +429,9 @@ class AuditLog:
                         "SELECT plan_id FROM open_cycles WHERE plan_id IS NOT NULL"
                     )
                 }
+            young = next((k for k, r in enumerate(rows) if r[1] >= cutoff), None)
+            done = young is not None or len(rows) < ARCHIVE_BATCH
+            rows = rows[:young]
             if not rows:
                 break
             after = rows[-1][0]
@@ -430,7 +442,15 @@ class AuditLog:
             for day, day_rows in by_day.items():
                 _write_archive(archive_path(self.path, day), day_rows)
             with self._lock:
-                self._db.executemany("DELETE FROM events WHERE seq = ?", [(r[0],) for r in batch])
+                self._db.execute("BEGIN IMMEDIATE")
+                try:
+                    self._db.executemany(
+                        "DELETE FROM events WHERE seq = ?", [(r[0],) for r in batch]
+                    )
+                    self._db.execute("COMMIT")
+                except BaseException:
+                    self._db.execute("ROLLBACK")
+                    raise
             moved += len(batch)
         if moved:
             with self._lock:

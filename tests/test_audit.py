@@ -104,7 +104,7 @@ def test_old_rows_move_to_an_archive_that_audit_list_reads(tmp_path: Path, capsy
     _cycle(log, "open", "p-open", end=False)  # a crashed cycle: kept, however old
     log.close()
     _age(path, 100 * DAY)
-    log = AuditLog(path, keep_days=90)
+    log = AuditLog(path, keep_days=90, archive_every_s=0)
     _cycle(log, "new", "p-new")
     moved = log.archive_old()
     assert moved == 4
@@ -139,7 +139,7 @@ def test_audit_stats_prints_sizes_and_rows_per_kind(tmp_path: Path, capsys: obje
     _cycle(log, "old", "p-old")
     log.close()
     _age(path, 100 * DAY)
-    log = AuditLog(path, keep_days=90)
+    log = AuditLog(path, keep_days=90, archive_every_s=0)
     _cycle(log, "new", "p-new")
     log.archive_old()
     log.close()
@@ -150,3 +150,39 @@ def test_audit_stats_prints_sizes_and_rows_per_kind(tmp_path: Path, capsys: obje
     assert any(archive_files(path)[0].name in ln for ln in lines)
     assert "cycle 3" in out and "plan 1" in out
     assert "total" in out and "cycle 6" in out
+
+
+def test_archiving_goes_in_batches_and_stops_at_the_first_young_row(
+    tmp_path: Path, monkeypatch: object
+) -> None:
+    import robot_bridge.audit as audit
+
+    monkeypatch.setattr(audit, "ARCHIVE_BATCH", 3)  # type: ignore[attr-defined]
+    path = tmp_path / "audit.db"
+    log = AuditLog(path, keep_days=None)
+    _cycle(log, "open", "p-open", end=False)
+    for k in range(10):
+        _cycle(log, f"c{k}", f"p{k}")
+    log.close()
+    _age(path, 100 * DAY)
+    log = AuditLog(path, keep_days=90, archive_every_s=0)
+    _cycle(log, "new", "p-new")
+    assert log.archive_old() == 40
+    assert {e.command_id for e in log.events(kind="cycle")} == {"open", "new"}
+    log.close()
+    assert len(read_events(path, archives=True)) == 3 + 40 + 4
+
+
+def test_the_log_archives_on_its_own_soon_after_it_opens(tmp_path: Path) -> None:
+    path = tmp_path / "audit.db"
+    log = AuditLog(path, keep_days=None)
+    _cycle(log, "old", "p-old")
+    log.close()
+    _age(path, 100 * DAY)
+    log = AuditLog(path)  # the defaults: 90 days, archived in the checkpoint thread
+    deadline = time.monotonic() + 30.0
+    while log.events(kind="cycle") and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert log.events(kind="cycle") == []
+    log.close()
+    assert len(read_events(path, archives=True, kind="cycle")) == 3

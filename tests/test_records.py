@@ -91,7 +91,7 @@ def test_a_command_outside_the_window_is_rejected_and_a_repeat_inside_it_answere
 
 def test_pruning_keeps_the_window_and_what_is_still_running(tmp_path: Path) -> None:
     path = tmp_path / "arm.db"
-    r = CommandRecord(path, window_s=HOUR)
+    r = CommandRecord(path, window_s=HOUR, prune_every_s=0)
     now = time.time()
     assert r.claim("old", now - 1000) and r.claim("running", now - 1000)
     r.put("old", Ack("old", True, "done"))
@@ -120,14 +120,14 @@ def test_a_record_from_before_the_window_is_opened_and_pruned(tmp_path: Path) ->
         )
         ack = Ack("a", True, "done").to_json()
         db.execute("INSERT INTO commands VALUES ('a', 'done', ?, 0, 0)", (ack,))
-    r = CommandRecord(path, window_s=HOUR)
+    r = CommandRecord(path, window_s=HOUR, prune_every_s=0)
     assert r.get("a") is not None and r.get("a").ok  # type: ignore[union-attr]
     assert r.prune() == 1
     r.close()
 
 
 def test_planner_replies_are_pruned_after_their_minutes(tmp_path: Path) -> None:
-    rec = PlanRecord(tmp_path / "plans.db", keep_s=600)
+    rec = PlanRecord(tmp_path / "plans.db", keep_s=600, prune_every_s=0)
     now = time.time()
     assert rec.claim("r1", "w1")[0] == "new"
     rec.finish("r1", '{"reply": 1}')

@@ -88,8 +88,9 @@ class CommandRecord:
     connection, and SQLite serialises their writes (``timeout_s`` waits for the lock).
     ``cache_size`` finished acks are kept in memory in front of the file; the file is the
     truth, so an id evicted from the cache is still found. ``window_s``: see the module
-    docstring; the record prunes itself at the start and then every ``window_s / 4`` (at
-    most hourly) in its checkpoint thread.
+    docstring; the record prunes itself soon after the start and then every
+    ``prune_every_s`` (by default ``window_s / 4``, at most an hour) in its checkpoint thread;
+    0: only when :meth:`prune` is called.
     """
 
     def __init__(
@@ -98,6 +99,7 @@ class CommandRecord:
         cache_size: int = 10000,
         timeout_s: float = 10.0,
         window_s: float = DEFAULT_WINDOW_S,
+        prune_every_s: float | None = None,
     ) -> None:
         if not window_s > 0:
             raise ValueError(f"command record window_s: found {window_s!r}, expected > 0")
@@ -122,8 +124,8 @@ class CommandRecord:
         self._checkpointer = Checkpointer(
             self.path,
             self._db,
-            maintain=lambda stop: self.prune(stop=stop),
-            maintain_every_s=min(3600.0, window_s / 4),
+            maintain=(lambda stop: self.prune(stop=stop)) if prune_every_s != 0 else None,
+            maintain_every_s=prune_every_s or min(3600.0, window_s / 4),
         )
 
     def _conn(self) -> sqlite3.Connection:

@@ -19,10 +19,13 @@ DEFAULT_KEEP_S = 600.0
 
 
 class PlanRecord:
-    """Request ids and replies shared by a cell's workers (one SQLite file). Pruned at the
-    start and then every ``keep_s / 10`` (at least hourly) in its checkpoint thread."""
+    """Request ids and replies shared by a cell's workers (one SQLite file). Pruned soon after
+    the start and then every ``prune_every_s`` (by default ``keep_s / 10``, at most an hour)
+    in its checkpoint thread; 0: only when :meth:`prune` is called."""
 
-    def __init__(self, path: str | Path, keep_s: float = DEFAULT_KEEP_S) -> None:
+    def __init__(
+        self, path: str | Path, keep_s: float = DEFAULT_KEEP_S, prune_every_s: float | None = None
+    ) -> None:
         if not keep_s > 0:
             raise ValueError(f"plan record keep_s: found {keep_s!r}, expected > 0")
         self.path = Path(path)
@@ -37,8 +40,8 @@ class PlanRecord:
         self._checkpointer = Checkpointer(
             self.path,
             self._db,
-            maintain=lambda stop: self.prune(),
-            maintain_every_s=min(3600.0, max(1.0, keep_s / 10)),
+            maintain=(lambda stop: self.prune()) if prune_every_s != 0 else None,
+            maintain_every_s=prune_every_s or min(3600.0, max(1.0, keep_s / 10)),
         )
 
     def claim(self, rid: str, worker: str) -> tuple[str, str, str | None]:
