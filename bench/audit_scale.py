@@ -1,0 +1,158 @@
+"""How the audit's bookkeeping scales with the log: a generated log of ``--rows`` rows (pick
+cycles as the bridge writes them, about 42 rows a pick, a few left unfinished) against an
+empty one, and the ratio of the two for each of:
+
+The "empty" log holds one pick. Each figure is a median of repeated runs.
+
+* open: opening the log (what a bridge or console start does with it) and finding the
+  unfinished cycles (what every bridge start runs);
+* status tail: the console's status loop, the newest 20 rows and what came since the last seq;
+* pick bookkeeping: one pick's 42 rows appended as the bridge appends them (one synced row in
+  six) and the console's resettle seed, ``count("cycle")``;
+* and, for comparison, what the seed cost before: ``len(events(kind="cycle"))``.
+
+The issue (#31) asks for 10 M rows (``--rows 10000000``: about 4 GB and several minutes to
+generate); the default is 1 M. Zenoh and the controllers are not involved: this is the
+audit's share of a start and of a pick.
+
+Run: ``.venv/bin/python bench/audit_scale.py [--rows 1000000] [--dir /tmp]``. Not part of the
+tests.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sqlite3
+import statistics
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from robot_bridge.audit import AuditLog
+
+ROWS_PER_PICK = 42
+STEPS = ("alive", "reach", "pregrasp", "valves on", "approach", "part present", "lift", "place")
+
+
+Row = tuple[float, str, str, str | None, str, str]
+
+
+def _pick_rows(k: int, t0: float) -> list[Row]:
+    """One pick's rows: (ts, kind, plan_id, command_id, session, payload)."""
+    plan, cycle, who = f"plan-{k}", f"cycle-{k}", "op-1"
+    ts = t0 + k * 6.0
+    body = json.dumps({"note": "x" * 250})
+    rows: list[Row] = [(ts, "plan", plan, None, who, body)]
+    rows.append((ts, "approval", plan, cycle, who, body))
+    rows.append((ts, "cycle", plan, cycle, who, json.dumps({"event": "start", "kind": "pick"})))
+    n = 0
+    while len(rows) < ROWS_PER_PICK - 1:
+        step = STEPS[n % len(STEPS)]
+        step_start = json.dumps({"event": "step start", "name": step})
+        rows.append((ts, "cycle", plan, cycle, who, step_start))
+        rows.append((ts, "command", plan, f"cmd-{k}-{n}", who, body))
+        rows.append((ts, "ack", plan, f"cmd-{k}-{n}", who, body))
+        step_end = json.dumps({"event": "step", "name": step, "ok": True})
+        rows.append((ts, "cycle", plan, cycle, who, step_end))
+        n += 1
+    rows = rows[: ROWS_PER_PICK - 1]
+    rows.append((ts, "cycle", plan, cycle, who, json.dumps({"event": "end", "ok": True})))
+    return rows
+
+
+def build(path: Path, n_rows: int) -> None:
+    """A log of about ``n_rows`` rows, its tables made by :class:`AuditLog` and filled in bulk
+    (counts and the few open cycles written as the log itself would have)."""
+    AuditLog(path, keep_days=None).close()
+    db = sqlite3.connect(path, isolation_level=None)
+    db.execute("PRAGMA synchronous=OFF")
+    t0 = time.time() - 30 * 86400
+    picks = n_rows // ROWS_PER_PICK
+    db.execute("BEGIN")
+    for k in range(picks):
+        rows = _pick_rows(k, t0)
+        if k % 10000 == 5000:  # a crash mid-cycle now and then: no end row
+            rows = rows[:-1]
+        db.executemany(
+            "INSERT INTO events (ts, kind, plan_id, command_id, session, payload) "
+            "VALUES (?, ?, ?, ?, ?, ?)",
+            rows,
+        )
+    db.execute("DELETE FROM counts")
+    db.execute("INSERT INTO counts SELECT kind, count(*) FROM events GROUP BY kind")
+    db.execute(
+        "INSERT INTO open_cycles SELECT command_id, min(seq), plan_id FROM events "
+        "WHERE kind = 'cycle' GROUP BY command_id HAVING sum(payload LIKE '%\"end\"%') = 0"
+    )
+    db.execute("COMMIT")
+    db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    db.close()
+
+
+def _ms(fn: Callable[[], object], n: int) -> float:
+    times = []
+    for _ in range(n):
+        t = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t) * 1000)
+    return statistics.median(times)
+
+
+def measure(path: Path) -> dict[str, float]:
+    out: dict[str, float] = {}
+
+    def start() -> None:
+        log = AuditLog(path, keep_days=None)
+        log.unfinished_cycles()
+        log.close()
+
+    out["open + unfinished cycles"] = _ms(start, 11)
+    log = AuditLog(path, keep_days=None)
+    last = log.last_seq()
+    out["status tail"] = _ms(lambda: (log.tail(20), log.events(since=last)), 50)
+    k = [10**9]
+
+    def pick() -> None:
+        k[0] += 1
+        for n, (_ts, kind, plan, cid, who, body) in enumerate(_pick_rows(k[0], time.time())):
+            log.append(
+                kind,
+                json.loads(body),
+                plan_id=plan,
+                command_id=cid,
+                session=who,
+                sync=n % 6 == 0,
+            )
+        log.count("cycle")
+
+    out["pick bookkeeping"] = _ms(pick, 10)
+    out["old seed: len(events(kind='cycle'))"] = _ms(lambda: len(log.events(kind="cycle")), 3)
+    log.close()
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--rows", type=int, default=1_000_000)
+    ap.add_argument("--dir", default=None, help="where the logs are made (default: a temp dir)")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory(dir=args.dir) as tmp:
+        empty, big = Path(tmp) / "empty.db", Path(tmp) / "big.db"
+        build(empty, ROWS_PER_PICK)  # one pick: the tail has rows to read in both
+        t = time.perf_counter()
+        build(big, args.rows)
+        size = big.stat().st_size / 2**20
+        print(f"generated {args.rows} rows ({size:.0f} MiB) in {time.perf_counter() - t:.1f} s")
+        os.sync()  # the generated gigabytes on disk first: they would slow the fsyncs measured
+        small, large = measure(empty), measure(big)
+        print(f"{'median ms':<38s} {'empty':>9s} {args.rows:>11d} {'ratio':>7s}")
+        for name in small:
+            ratio = large[name] / small[name] if small[name] > 0 else float("inf")
+            print(f"{name:<38s} {small[name]:9.2f} {large[name]:11.2f} {ratio:7.2f}")
+
+
+if __name__ == "__main__":
+    main()
