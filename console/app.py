@@ -115,7 +115,9 @@ class ConsoleApp(ConsoleNames, Wiring):
                 self.sim = SimCell(cell, scene, camera_hz=camera_hz, rerender=rerender)
             else:
                 self.sim = SimCell(cell, scene)
-        self.audit = AuditLog(audit_path or default_audit_path())
+        self.audit = AuditLog(
+            audit_path or default_audit_path(), keep_days=cell.records.audit_keep_days
+        )
         self.bridge = Bridge(cell, self.audit)
         # The console's own reads (frames for the live view, plans from the planner service)
         # go over its own identity: the bridge's commands the cell and reads no frames.

@@ -163,8 +163,9 @@ class SessionDrawing(SessionListener):
 
     def _status_loop(self) -> None:
         """Four times a second until closed: logins expire, the arm moves during a cycle, the
-        live view's ages, the newest audit rows."""
-        last_seq = 0
+        live view's ages, the newest audit rows (read from the end of the log, whatever its
+        length)."""
+        last_seq = -1
         while not self._closed.wait(0.25):
             try:
                 self.session.expire_logins()  # an expired login loses control even when idle
@@ -175,10 +176,10 @@ class SessionDrawing(SessionListener):
                     self.cycle_progress()
                 if self.feed is not None:
                     self.panels.md_timing.content = self._timing + self._freshness()
-                events = self.audit.events(since=last_seq)
-                if events:
-                    last_seq = events[-1].seq
-                    recent = self.audit.events(since=max(0, last_seq - 20))
+                seq = self.audit.last_seq()
+                if seq != last_seq:
+                    last_seq = seq
+                    recent = self.audit.tail(20)
                     # Rows quote whatever was recorded (reasons, names, ids): shown verbatim.
                     self.panels.md_audit.content = code_block(
                         (e.line() for e in recent), max_chars=150

@@ -133,6 +133,9 @@ class FakeAudit:
     def events(self, **kw: Any) -> list[Any]:
         return []
 
+    def count(self, kind: str) -> int:
+        return sum(1 for k, _, _ in self.rows if k == kind)
+
     def states(self, what: str) -> list[tuple[dict[str, Any], str | None]]:
         return [(p, s) for k, p, s in self.rows if k == "state" and p.get("what") == what]
 

@@ -214,7 +214,7 @@ class OperatorSession(PlanningSession):
 
     def _after_pick(self, grasp: Grasp, v: PlanView) -> Scene:
         clusters = v.result.artifacts.clusters
-        seed = len(self.audit.events(kind="cycle"))
+        seed = self.audit.count("cycle")  # a counter: the same cost on any length of log
         return scene_after_pick(self.scene, self.bin_sim, grasp, clusters, seed)
 
     def reject(self, client: int) -> None:
