@@ -129,7 +129,7 @@ def measure(path: Path) -> dict[str, float]:
         log.count("cycle")
 
     out["pick bookkeeping"] = _ms(pick, 10)
-    out["old seed: len(events(kind='cycle'))"] = _ms(lambda: len(log.events(kind="cycle")), 3)
+    out["old seed: len(events(kind='cycle'))"] = _ms(lambda: len(log.events(kind="cycle")), 1)
     log.close()
     return out
 
