@@ -263,6 +263,11 @@ def check_result(result: Any, gripper: Any, config: Any) -> str:
             return "non-finite pose"
         if not np.allclose(g.rotation @ g.rotation.T, np.eye(3), atol=1e-6):
             return "rotation not orthonormal"
+        tilt = float(np.degrees(np.arccos(np.clip(g.rotation[2, 2], -1.0, 1.0))))
+        if tilt > config.theta_max_deg + 1e-6:
+            return (
+                f"approach {tilt:.3f} deg off the camera axis, theta_max {config.theta_max_deg:g}"
+            )
         n_on = int(g.active.sum())
         if g.kind == "multi" and n_on < config.min_cups:
             return f"multi grasp with {n_on} cups, min_cups = {config.min_cups}"

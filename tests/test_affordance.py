@@ -72,3 +72,28 @@ def test_core_does_not_import_the_simulation() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_readings_of_millimetres_bound_the_footprint_and_its_smoothing() -> None:
+    """Issue #33: a (86, 132) depth image of 3 mm readings at the largest accepted focal length
+    made the cup's footprint 3.3 million pixels wide and the normals' Gaussian, sized from it,
+    asked scipy for gigabytes. The footprint is capped at the image's side (no cup fits: every
+    score is 0) and the estimate returns at once."""
+    import time
+
+    from planner import Gripper, plan
+    from planner.geometry.seal import window_px
+    from planner.geometry.validation import FOCAL_RANGE_PX
+
+    f = FOCAL_RANGE_PX[1]
+    K = np.array([[f, 0, 66], [0, f, 43], [0, 0, 1]])
+    rng = np.random.default_rng(33)
+    d = (0.003 + rng.uniform(0, 0.002, (86, 132))).astype(np.float32)
+    assert window_px(0.01, K, d).max() == 132
+    t0 = time.perf_counter()
+    a = analytic_affordance(d, K, cup_radius=0.01)
+    assert a.shape == d.shape and a.max() == 0.0
+    gripper = Gripper.load("two_cup")
+    result = plan(Scene.from_arrays(d, K, "analytic", cup_radius=gripper.cup_radius), gripper)
+    assert result.kind is None and "no affordable point" in result.reason
+    assert time.perf_counter() - t0 < 10.0

@@ -259,3 +259,35 @@ def test_the_scatter_search_finds_the_look_ups_hits(
         assert np.array_equal(a, b)
     if want[0].size > 3:  # an output cut short says so
         assert scatter_hits(lin_o, cells, off_lin, offsets, m, 3)[3]
+
+
+def test_more_candidates_than_the_later_stages_can_take_are_refused(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Issue #33: a fuzz case ran past its 30 s watchdog. Its kind: a gripper whose candidates
+    (here 14e6 for two cups 20 mm apart on a 2.5 deg lattice over a small scene) fit the 2 GiB
+    memory budget but took the normal check and the ranking 17 s. The engine now stops at
+    MAX_CANDIDATES and says which limit bound and what to change."""
+    import time
+
+    from planner.stages import engines
+
+    rng = np.random.default_rng(1)
+    depth = np.full((80, 100), 0.7)
+    depth[20:60, 10:50] -= 0.05
+    depth += rng.normal(0, 0.0005, depth.shape)
+    K = np.array([[700.0, 0, 50], [0, 700.0, 40], [0, 0, 1]])
+    aff = np.clip(1.0 - rng.uniform(0, 0.3, depth.shape), 0, 1)
+    gripper = Gripper("pair", np.array([[-0.01, 0, 0], [0.01, 0, 0]]), 0.003, (), 0.008)
+    scene = Scene.from_arrays(depth, K, aff, cup_radius=gripper.cup_radius)
+    config = PlannerConfig(voxel_size=0.004, angle_step_deg=2.5)
+    t0 = time.perf_counter()
+    with pytest.raises(ResourceLimitError, match=r"more than 10000000 candidates .* angle_step"):
+        plan(scene, gripper, config)
+    assert time.perf_counter() - t0 < 10.0
+    coarse = config.with_(angle_step_deg=30.0)
+    assert plan(scene, gripper, coarse).kind == "multi"
+    # The dense engine keeps the same limit (lowered here, since its conv3d is slow).
+    monkeypatch.setattr(engines, "MAX_CANDIDATES", 1000)
+    with pytest.raises(ResourceLimitError, match="dense engine: more than 1000 candidates"):
+        plan(scene, gripper, coarse.with_(engine="dense"))

@@ -53,13 +53,16 @@ def _depth(seed: int, h: int, w: int, sin: str) -> np.ndarray:
 
 
 def assert_sound(result: PlanResult, gripper: Gripper, config: PlannerConfig) -> None:
-    """Strict JSON, bound to the gripper, every active cup on the affordable surface."""
+    """Strict JSON, bound to the gripper, every active cup on the affordable surface, every
+    approach within theta_max_deg of the optical axis."""
     json.dumps(result.to_dict(), allow_nan=False)
     assert result.gripper is gripper
     pts = result.artifacts.points.points
+    cos_max = np.cos(np.radians(config.theta_max_deg))
     for g in result.grasps[:5]:
         assert g.gripper_digest == gripper.digest
         assert np.isfinite(g.position).all() and np.isfinite(g.rotation).all()
+        assert g.rotation[2, 2] >= cos_max - 1e-9
         assert g.active.sum() >= (config.min_cups if g.kind == "multi" else 1)
         dist, _ = cKDTree(pts).query(g.cup_centers[g.active])
         assert dist.max() <= max(config.contact_tolerance, 0.003) + 1e-9

@@ -4,6 +4,7 @@ the TCP at the highest lip contact within the stroke, and switch off or remove w
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,6 +59,9 @@ class ContactResult:
             each blamed on its first failing cup; "object set failed throughout" counts those
             skipped unexamined because their object set's first candidates all failed.
         switched_off: cups switched off in survivors (reason: count).
+        clamped: examined candidates whose refined approach fell outside the search's cone
+            (``theta_max_deg`` of the optical axis) and was brought back onto its rim; the
+            tilt check then judges the cups at that approach.
     """
 
     source: np.ndarray
@@ -73,6 +77,7 @@ class ContactResult:
     processed: int
     removed: dict[str, int]
     switched_off: dict[str, int]
+    clamped: int = 0
 
     @property
     def count(self) -> int:
@@ -94,6 +99,7 @@ class ContactResult:
             self.processed,
             self.removed,
             self.switched_off,
+            self.clamped,
         )
 
 
@@ -107,6 +113,28 @@ def _turn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     vx[:, 2, 0], vx[:, 2, 1] = -v[:, 1], v[:, 0]
     k = 1.0 / np.maximum(1.0 + c, 1e-9)
     return np.eye(3)[None] + vx + np.einsum("cab,cbd->cad", vx, vx) * k[:, None, None]
+
+
+def into_cone(a: np.ndarray, theta_max_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """Unit approaches (C, 3) outside the cone of ``theta_max_deg`` about the optical axis
+    (+z) moved onto its rim, each along its meridian (the nearest direction in the cone, so
+    the least tilt against the surface that the approach was turned to); also (C,) bool,
+    which ones moved. An approach straight back at the camera has no meridian and goes
+    along +x's."""
+    cos_max = math.cos(math.radians(theta_max_deg))
+    # Approaches on the rim to rounding stay as they are (the lattice samples theta_max).
+    out = a[:, 2] < cos_max - 1e-12
+    if not out.any():
+        return a, out
+    side = a[out].copy()
+    side[:, 2] = 0.0
+    norm = np.linalg.norm(side, axis=1)
+    side = np.where(norm[:, None] > 1e-12, side / np.maximum(norm, 1e-12)[:, None], [1, 0, 0])
+    sin_max = math.sqrt(max(1.0 - cos_max * cos_max, 0.0))
+    a = a.copy()
+    a[out] = side * sin_max
+    a[out, 2] = cos_max
+    return a, out
 
 
 def _tilt_deg(normal: np.ndarray, approach: np.ndarray) -> np.ndarray:
@@ -165,6 +193,8 @@ class _State:
         # travel): discs are sampled there, since a disc sampled in the TCP plane over a lower
         # surface sees it through camera rays that slant sideways.
         self.travel = np.zeros(self.act.shape)
+        # Candidates whose refined approach was brought back into the search's cone.
+        self.clamped = np.zeros(self.act.shape[0], bool)
 
     def switch_off(self, ci: np.ndarray, cj: np.ndarray, code: np.ndarray) -> None:
         """Switch off cups (ci, cj) whose code is non-zero; a candidate left with fewer than
@@ -227,7 +257,7 @@ def check_contacts(
         code = _codes(fit, tilt, params, use_tilt=p > 0)
         if p < REFINE_PASSES:
             st.switch_off(ci, cj, code)
-            _refine(st, centers, fit, ci, cj, r)
+            _refine(st, centers, fit, ci, cj, r, params.theta_max_deg)
             continue
         e = travel + _lip_contact(fit, centers[ci, cj] + a * travel[:, None], a, r)
         good = code == 0
@@ -266,18 +296,28 @@ def check_contacts(
         c_in,
         _count(st.blame[examined & ~st.alive]),
         _count(st.reason[rows]),
+        int(np.count_nonzero(st.clamped)),
     )
 
 
 def _refine(
-    st: _State, centers: np.ndarray, fit: DiscFit, ci: np.ndarray, cj: np.ndarray, r: float
+    st: _State,
+    centers: np.ndarray,
+    fit: DiscFit,
+    ci: np.ndarray,
+    cj: np.ndarray,
+    r: float,
+    theta_max_deg: float,
 ) -> None:
     """Turn each live candidate square to its good cups' planes and bring them into contact.
 
-    The approach becomes the reversed mean of the fitted normals of the cups still on; the
-    turn is the smallest rotation onto it (the yaw is kept), about the mean of those cups'
-    centres (so that they stay over their surfaces); then the TCP moves along the new approach
-    until the highest lip touches.
+    The approach becomes the reversed mean of the fitted normals of the cups still on, or,
+    where that lies outside the search's cone (``theta_max_deg`` of the optical axis), the
+    nearest direction on the cone's rim: the search never offered a steeper approach, and a
+    grasp must not come back with one (issue #33: 66-76 deg with theta_max 60). The turn is
+    the smallest rotation onto it (the yaw is kept), about the mean of those cups' centres (so
+    that they stay over their surfaces); then the TCP moves along the new approach until the
+    highest lip touches.
     """
     c = st.rot.shape[0]
     good = st.act[ci, cj] & st.alive[ci]
@@ -292,6 +332,8 @@ def _refine(
     turn = (cnt > 0) & (norm > 1e-9)
     a_old = st.rot[:, :, 2]
     a_new = np.where(turn[:, None], -nsum / np.maximum(norm, 1e-12)[:, None], a_old)
+    a_new, moved_in = into_cone(a_new, theta_max_deg)
+    st.clamped |= moved_in & turn
     d_r = _turn(a_old, a_new)
     m = csum / np.maximum(cnt, 1.0)[:, None]
     st.rot = np.einsum("cab,cbd->cad", d_r, st.rot)
@@ -383,4 +425,5 @@ def merge(parts: list[ContactResult], n: int, processed: int) -> ContactResult:
         processed,
         dict(sorted(removed.items(), key=lambda kv: order[kv[0]])),
         dict(sorted(off.items(), key=lambda kv: order[kv[0]])),
+        sum(p.clamped for p in parts),
     )

@@ -91,6 +91,7 @@ def params_from(config: PlannerConfig, gripper: Gripper, min_cups: int) -> Conta
         cylinder_height=config.cylinder_height,
         cylinder_margin=config.cylinder_margin,
         min_cups=min_cups,
+        theta_max_deg=config.theta_max_deg,
         **{name: getattr(config, f"contact_{name}") for name in lip},
     )
 
@@ -202,6 +203,7 @@ def contact_multi(
     detail: dict[str, Any] = {
         "removed": res.removed,
         "cups_switched_off": res.switched_off,
+        "approach_clamped_to_cone": res.clamped,
         "examined": res.processed,
         "not_examined": (ranked.count if total is None else total) - res.processed,
         "nms_folded": folded,

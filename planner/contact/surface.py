@@ -69,6 +69,8 @@ class ContactParams:
         cylinder_height: length of each cup's clearance cylinder above its contact.
         cylinder_margin: radius of the cylinder beyond r.
         min_cups: fewest active cups a candidate keeps (1 for the single-cup fallback).
+        theta_max_deg: the search's cone about the optical axis; a refined approach is kept
+            within it.
         cylinder_detail: the cylinder's samples per level and levels are this many times the
             default: the fallback checks a few goals and can afford to find a neighbour that
             shows only a handful of pixels past the depth-edge dropouts.
@@ -86,6 +88,7 @@ class ContactParams:
     cylinder_margin: float = _PLANNER.cylinder_margin
     min_cups: int = _PLANNER.min_cups
     cylinder_detail: int = 1
+    theta_max_deg: float = _PLANNER.theta_max_deg
 
 
 @dataclass(frozen=True)

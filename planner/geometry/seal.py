@@ -60,11 +60,20 @@ def tilt_factor(cup_radius: float, cos_tilt: np.ndarray | float) -> np.ndarray:
 
 def window_px(cup_radius: float, K: np.ndarray, depth: np.ndarray) -> np.ndarray:
     """(H, W) int64 half-width, pixels, of the cup's footprint at each pixel's own depth
-    (at least 1; pixels without a reading get the footprint at the median depth)."""
+    (at least 1, at most the image's longer side; pixels without a reading get the footprint
+    at the median depth)."""
     valid = depth > 0
     z_fill = float(np.median(depth[valid])) if valid.any() else 1.0
     z = np.where(valid, depth, z_fill).astype(np.float64)
-    return np.maximum(1, np.rint(cup_radius * K[0, 0] / z)).astype(np.int64)
+    # Readings of a few millimetres (or a huge focal length) give footprints of millions of
+    # pixels, and the smoothing sized from them asked scipy for gigabytes (issue #33). A
+    # window of half-width max(H, W) already holds the whole image from every pixel, so its
+    # sums are those of any wider one, and the one term that reads its nominal area, the
+    # cover, stays under 25 % (H W / (2 max(H, W) + 1)^2) either way: the cap changes no
+    # score. It also keeps the cast to int64 finite.
+    with np.errstate(over="ignore", divide="ignore"):
+        r = np.minimum(cup_radius * K[0, 0] / z, float(max(depth.shape)))
+    return np.maximum(1, np.rint(r)).astype(np.int64)
 
 
 class BoxWindows:

@@ -105,6 +105,7 @@ def contact_fallback(
         "goals_tried": tried,
         "removed": res.removed,
         "first_goal_passed": bool(res.count and res.source[0] == 0),
+        "approach_clamped_to_cone": res.clamped,
     }
     if res.count == 0:
         return None, res, detail
@@ -134,6 +135,7 @@ def single_rows(goal: ContactResult, ranked: RankedCandidates) -> ContactResult:
         goal.processed,
         goal.removed,
         goal.switched_off,
+        goal.clamped,
     )
 
 

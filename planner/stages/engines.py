@@ -105,6 +105,15 @@ MAX_DENSE_MACS = 6e12
 kernel taps x cup groups): about 30 s on the 2-core development machine. The real scene needs
 1.1e12 with two_cup and 5.3e12 with four_cup at 5 mm; beyond it the scene is refused."""
 
+MAX_CANDIDATES = 10_000_000
+"""Most candidates an engine hands on, whatever the memory budget allows: the normal check and
+the ranking after it cost about 1-2 us per candidate on the 2-core development machine, so
+this keeps a plan within about 15 s. The heaviest documented workload, the 16-cup array on the
+boxes bin seen from 0.55 m, has 5.0e6 (3 s). Issue #33's fuzz case that ran past 30 s was a
+gripper case; grippers of that kind, whose 14-17e6 candidates on an 80 x 100 image the 2 GiB
+budget (17.9e6) let through, took 17-21 s here: two cups 20 mm apart on a 2.5 deg lattice,
+63 cups at a 6 mm pitch, 16 cups with one 1.9 m from the TCP and min_cups 1."""
+
 MAX_LINEAR_CELLS = 2**62
 """Padded cell boxes beyond this cannot be indexed exactly in int64."""
 
@@ -203,7 +212,8 @@ def sparse_candidates(
 
     scatter = scatter_bytes(grid.n_occupied, n_cups, max_bytes) > 0
     occ = _Occupancy(lin_o, n_cells, not scatter and n_cells <= _table_limit(work, max_bytes))
-    max_out = max_bytes // CANDIDATE_BYTES
+    by_memory = max_bytes // CANDIDATE_BYTES
+    max_out = min(by_memory, MAX_CANDIDATES)
     table = occ.table if occ.table is not None else np.zeros(0, dtype=bool)
     # Orientations whose cups sit alike relative to cup 0, once rounded to cells, have the
     # same hits shifted by cup 0's offset: each such layout is searched once (two cups on the
@@ -221,11 +231,16 @@ def sparse_candidates(
     # not only the work arrays, must stay within the budget.
     if over:
         mib = max_out * CANDIDATE_BYTES / 2**20
+        limit = (
+            f"max_memory_bytes = {max_bytes / 2**20:.0f} MiB"
+            if by_memory <= MAX_CANDIDATES
+            else f"{MAX_CANDIDATES}, what the normal check and the ranking take in about 15 s"
+        )
         raise ResourceLimitError(
             f"sparse engine: more than {max_out} candidates ({mib:.0f} MiB) for "
-            f"{grid.n_occupied} occupied cells and {n_orient} orientations, expected "
-            f"at most max_memory_bytes = {max_bytes / 2**20:.0f} MiB; choose a larger "
-            "voxel_size or fewer orientations (a larger angle_step_deg)"
+            f"{grid.n_occupied} occupied cells, {n_orient} orientations and {n_cups} cups, "
+            f"expected at most {limit}; choose a larger voxel_size or fewer orientations (a "
+            "larger angle_step_deg), or a gripper with fewer cups or a smaller reach"
         )
     if not kl.size:
         return Candidates.empty()
@@ -388,6 +403,7 @@ def dense_candidates(
     out_shape = tuple(s + 2 * h for s in box)
     groups = [slice(g, min(g + DECIMAL_GROUP, n_cups)) for g in range(0, n_cups, DECIMAL_GROUP)]
     out_k, out_cell, out_mask = [], [], []
+    found = 0
     with torch.no_grad():
         for k0 in range(0, n_orient, chunk):
             ks = slice(k0, min(n_orient, k0 + chunk))
@@ -400,6 +416,15 @@ def dense_candidates(
                 bits = digits << np.arange(g.start, g.stop, dtype=np.int64)
                 mask[nz] |= np.bitwise_or.reduce(bits, axis=1)
             hits = np.nonzero(np.bitwise_count(mask) >= min_cups)
+            found += hits[0].size
+            if found > MAX_CANDIDATES:
+                raise ResourceLimitError(
+                    f"dense engine: more than {MAX_CANDIDATES} candidates for "
+                    f"{grid.n_occupied} occupied cells, {n_orient} orientations and {n_cups} "
+                    f"cups, expected at most {MAX_CANDIDATES}, what the normal check and the "
+                    "ranking take in about 15 s; choose a larger voxel_size or angle_step_deg, "
+                    "or a gripper with fewer cups or a smaller reach"
+                )
             out_k.append(hits[0] + k0)
             # Output index j of a valid conv over the 2h-padded grid is TCP cell j - h.
             out_cell.append(np.stack(hits[1:], axis=1) - h + base)
