@@ -61,21 +61,9 @@ CREATE TABLE open_cycles (
 """
 COUNTS = "CREATE TABLE counts (kind TEXT PRIMARY KEY, n INTEGER NOT NULL) WITHOUT ROWID;"
 
-# An archive file: the same rows, seq kept (no AUTOINCREMENT: seq comes from the log).
-ARCHIVE_SCHEMA = """
-CREATE TABLE IF NOT EXISTS events (
-    seq INTEGER PRIMARY KEY,
-    ts REAL NOT NULL,
-    kind TEXT NOT NULL,
-    plan_id TEXT,
-    command_id TEXT,
-    session TEXT,
-    payload TEXT NOT NULL
-);
-CREATE INDEX IF NOT EXISTS events_command ON events(command_id);
-CREATE INDEX IF NOT EXISTS events_plan ON events(plan_id);
-CREATE INDEX IF NOT EXISTS events_kind ON events(kind);
-"""
+# An archive file: the same rows and indexes, seq kept (no AUTOINCREMENT: seq comes from the
+# log).
+ARCHIVE_SCHEMA = SCHEMA.replace("PRIMARY KEY AUTOINCREMENT", "PRIMARY KEY")
 
 #: Audit rows are kept this many days in the log, then moved to the day's archive file.
 DEFAULT_KEEP_DAYS = 90.0

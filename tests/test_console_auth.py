@@ -11,14 +11,14 @@ import shutil
 import ssl
 import stat
 import subprocess
-import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import pytest
 from bridge_helpers import fast_cell, free_port
+from console_helpers import FakeClient, chromium, wait_for
 
 from console.access.logins import AccessError, LoginPolicy, LoginRefusedError, Logins
 from console.access.users import UsersError, UsersFile, verify_password
@@ -39,15 +39,7 @@ class Clock:
         return self.t
 
 
-@dataclass
-class Browser:
-    """A browser as viser's handlers see it: an id and a notification inbox."""
-
-    client_id: int
-    got: list[tuple[str, str]] = field(default_factory=list)
-
-    def add_notification(self, title: str, body: str, **kw: Any) -> None:
-        self.got.append((title, body))
+Browser = FakeClient
 
 
 def users_file(path: Path) -> UsersFile:
@@ -56,15 +48,6 @@ def users_file(path: Path) -> UsersFile:
         f.add(name, role, PASSWORDS[name])
     f.save()
     return f
-
-
-def wait_for(cond: Any, timeout: float = 30.0, step: float = 0.05) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(step)
-    return False
 
 
 def click(button: Any, client: Browser) -> None:
@@ -452,16 +435,7 @@ def test_with_a_certificate_the_websocket_is_wss_and_still_checks_the_origin(
 # -- the Login folder in a real browser ----------------------------------------------------------
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
-    from playwright.sync_api import sync_playwright
-
-    from console.headless import CHROMIUM
-    from console.headless import FLAGS as ARGS
-
-    assert Path(CHROMIUM).exists(), "Debian chromium is expected at /usr/bin/chromium"
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        yield b
-        b.close()
+    yield from chromium()
 
 
 def test_a_browser_logs_in_through_the_login_folder_and_takes_control(

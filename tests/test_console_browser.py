@@ -14,11 +14,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-from bridge_helpers import fast_cell, free_port
+from console_helpers import chromium, started_console, wait_for
 
-from console.access.logins import Logins
-from console.headless import CHROMIUM
-from console.headless import FLAGS as ARGS
 from console.session.operator_session import LOCAL
 
 SHOTS = (
@@ -28,40 +25,16 @@ SHOTS = (
 )
 
 
-def wait_for(cond: Any, timeout: float = 30.0, step: float = 0.1) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(step)
-    return False
-
-
 @pytest.fixture(scope="module")
 def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
-    from console.app import ConsoleApp
-
-    a = ConsoleApp(
-        "builtin:two_boxes",
-        fast_cell(),
-        port=free_port(),
-        audit_path=Path(tmp_path_factory.mktemp("audit")) / "audit.db",
-        logins=Logins.dev_mode(),  # browsers steer without a login (test_console_auth.py: with)
-    )
-    assert wait_for(lambda: bool(a.plan_times))  # planned and drawn
+    a = started_console(tmp_path_factory.mktemp("audit"))
     yield a
     a.close()
 
 
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
-    from playwright.sync_api import sync_playwright
-
-    assert Path(CHROMIUM).exists(), "Debian chromium is expected at /usr/bin/chromium"
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        yield b
-        b.close()
+    yield from chromium()
 
 
 def open_page(browser: Any, app: Any) -> Any:

@@ -9,17 +9,14 @@ from __future__ import annotations
 import asyncio
 import math
 import re
-import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from bridge_helpers import fast_cell, free_port
+from console_helpers import FakeClient, started_console
 
-from console.access.logins import Logins
 from console.screen.gui_values import GuiValueError
 from console.session.operator_session import LOCAL
 from planner.sim.builtin import builtin_scene
@@ -28,32 +25,12 @@ HOLDER, WATCHER = 7, 8
 CAP = 2 * 2**20
 
 
-@dataclass
-class Browser:
-    """A browser as viser's handlers see it: an id and a notification inbox."""
-
-    client_id: int
-    got: list[tuple[str, str]] = field(default_factory=list)
-
-    def add_notification(self, title: str, body: str, **kw: Any) -> None:
-        self.got.append((title, body))
+Browser = FakeClient
 
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
-    from console.app import ConsoleApp
-
-    a = ConsoleApp(
-        "builtin:two_boxes",
-        fast_cell(),
-        port=free_port(),
-        audit_path=Path(tmp_path_factory.mktemp("audit")) / "audit.db",
-        logins=Logins.dev_mode(),
-        max_upload_bytes=CAP,
-    )
-    deadline = time.monotonic() + 60
-    while not a.plan_times and time.monotonic() < deadline:
-        time.sleep(0.05)
+    a = started_console(tmp_path_factory.mktemp("audit"), max_upload_bytes=CAP)
     assert a.session.take_control(HOLDER)
     yield a
     a.close()

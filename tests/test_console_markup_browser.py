@@ -20,11 +20,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from bridge_helpers import fast_cell, free_port
+from console_helpers import chromium, started_console, wait_for
 
-from console.access.logins import Logins
-from console.headless import CHROMIUM
-from console.headless import FLAGS as ARGS
 from console.session.operator_session import LOCAL
 
 CAP = 1 * 2**20
@@ -36,29 +33,8 @@ PAYLOAD = (
 SOURCE = '<img src="pwn-src.png" onerror="window.__pwned=3">'
 
 
-def wait_for(cond: Any, timeout: float = 30.0, step: float = 0.1) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(step)
-    return False
-
-
 def console(tmp: Path, **kw: Any) -> Any:
-    from console.app import ConsoleApp
-
-    a = ConsoleApp(
-        kw.pop("scene", "builtin:large_box"),
-        fast_cell(),
-        port=free_port(),
-        audit_path=tmp / "audit.db",
-        logins=Logins.dev_mode(),  # browsers steer without a login
-        max_upload_bytes=CAP,
-        **kw,
-    )
-    assert wait_for(lambda: bool(a.plan_times), timeout=120)
-    return a
+    return started_console(tmp, kw.pop("scene", "builtin:large_box"), max_upload_bytes=CAP, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -70,13 +46,7 @@ def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
 
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
-    from playwright.sync_api import sync_playwright
-
-    assert Path(CHROMIUM).exists(), "Debian chromium is expected at /usr/bin/chromium"
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        yield b
-        b.close()
+    yield from chromium()
 
 
 def open_page(browser: Any, app: Any) -> Any:
