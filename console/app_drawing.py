@@ -122,17 +122,19 @@ class SessionDrawing(SessionListener):
                 pass
 
     def _freshness(self) -> str:
-        """Live mode: the frame's and the plan's age, and a warning when stale."""
+        """Live mode: the frame's and the plan's age, and whether the bridge would approve the
+        selected grasp of the plan on screen (its rule, its answer)."""
         if self.feed is None:
             return ""
         from console.session.live import freshness_text
 
         v = self.session.view
-        latest = self.feed.latest.frame_id if self.feed.latest is not None else None
         plan_age = None if v is None or v.frame_ts is None else time.time() - v.frame_ts
-        return "\n\n" + freshness_text(
-            self.feed.age_s(), None if v is None else v.frame_id, latest, plan_age
-        )
+        refusal = None
+        if v is not None and v.frame_id is not None:
+            grasp = v.grasp(v.selected) if 0 <= v.selected < v.count else None
+            refusal = self.bridge.approvability(v.frame_id, grasp)
+        return "\n\n" + freshness_text(self.feed.age_s(), plan_age, refusal)
 
     def _draw_plan(self, view: PlanView) -> None:
         self.layers.draw_plan(view.result, view.gripper, self._hits_orientation())

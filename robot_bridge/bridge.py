@@ -47,6 +47,7 @@ from robot_bridge.cycle.pick_sequence import (
 )
 from robot_bridge.cycle.recovery import Recovery, record_acknowledgement, recover_unfinished
 from robot_bridge.cycle.safe_state import secure, where_stopped
+from robot_bridge.cycle.scene_watch import SceneWatch
 from robot_bridge.errors import BridgeError
 from robot_bridge.network.estop import estop_publisher
 from robot_bridge.network.zenoh_session import open_session
@@ -54,6 +55,7 @@ from robot_bridge.protocol.keys import Keys
 from robot_bridge.protocol.messages import Ack, EStop, Message, new_id
 from robot_bridge.reachability import Reach, Reachability
 from robot_bridge.sqlite_store import undeclare_all
+from robot_bridge.transforms import inverse
 
 __all__ = ["Bridge", "CycleReport", "Recovery", "StepReport"]
 
@@ -79,6 +81,10 @@ class Bridge(CellInputs):
         self.last_reach: Reach | None = None
         self.recovery: Recovery | None = None
         self._cycle_lock = threading.Lock()
+        # What the bin, the arm and the camera did lately: whether a plan's frame may be
+        # approved. What happened before this start is unknown, so it starts the scene epoch.
+        self.scene_watch = SceneWatch(cell, self._flange_and_tcp())
+        self._record_epoch()
         self.session = open_session(cell.zenoh, "client", identity="bridge")
         self._subs = self._subscribe(self.session)
         self.estop_pub = estop_publisher(self.session, self.keys.estop)
@@ -87,6 +93,37 @@ class Bridge(CellInputs):
         self.token = self.session.liveliness().declare_token(self.keys.alive("bridge"))
         if recover:
             self._recover()
+
+    def _flange_and_tcp(self) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:
+        """Forward kinematics on its own Pinocchio data (a cycle's reachability checks use
+        the model's): joints (6,) radians -> the flange's and the TCP's (4, 4) base-frame
+        poses."""
+        reach = self.reach
+        data = reach.model.createData()
+        T_tcp_flange = inverse(self.cell.T_flange_tcp)
+
+        def fk(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            reach.pin.framesForwardKinematics(reach.model, data, np.asarray(q, dtype=np.float64))
+            T_tcp = data.oMf[reach.tcp].homogeneous.copy()
+            return T_tcp @ T_tcp_flange, T_tcp
+
+        return fk
+
+    def _record_epoch(self) -> None:
+        ts, cause = self.scene_watch.epoch
+        self.audit.append("state", {"what": "scene epoch", "ts": ts, "cause": cause}, sync=False)
+
+    def scene_changed(self, cause: str) -> None:
+        """The bin changed now (``cause``: "the last pick's place", ...): plans of frames
+        captured before are no longer approvable. Recorded."""
+        self.scene_watch.changed(cause)
+        self._record_epoch()
+
+    def approvability(self, frame_id: str, grasp: Grasp | None = None) -> str:
+        """Why a plan of camera frame ``frame_id`` (``grasp`` on it, camera frame) cannot be
+        approved now, naming the condition that failed; "" when it can
+        (:mod:`robot_bridge.cycle.scene_watch`)."""
+        return self.scene_watch.refusal(frame_id, grasp)
 
     # -- operator actions -------------------------------------------------------------------
     def wait_ready(self, timeout: float | None = None) -> bool:
@@ -103,6 +140,8 @@ class Bridge(CellInputs):
         msg = EStop(True, source, reason)
         self.estopped = True
         self._trigger_abort(f"e-stop ({source}: {reason})")
+        if self._cycle_lock.locked():
+            self.scene_changed("an e-stop during a cycle")
         self.estop_pub.put(msg.to_json())
         self.audit.append("estop", msg.to_dict(), session=source)
 
@@ -129,12 +168,15 @@ class Bridge(CellInputs):
         The record holds a hash of the pose, the cups and the gripper (:func:`grasp_hash`):
         :meth:`execute` refuses any other grasp under this approval. Raises
         :class:`ApprovalError` (recorded) for a grasp planned for another gripper, and, when
-        ``frame_id`` names the camera frame the plan came from, for a plan older than the
-        camera's newest frame (the bin may have changed since)."""
+        ``frame_id`` names the camera frame the plan came from, unless that frame is
+        approvable (:meth:`approvability`: captured after the bin last changed, with the arm
+        clear of the view, young enough, and no newer frame shows a change under the cups)."""
+        refusal = "" if frame_id is None else self.approvability(frame_id, grasp)
+        note = None if frame_id is None else self.scene_watch.frame(frame_id)
         return record_approval(
             self.audit,
             self.cell.gripper,
-            self.latest_frame_id,
+            refusal,
             grasp,
             plan_id,
             scene_id,
@@ -142,6 +184,8 @@ class Bridge(CellInputs):
             mode,
             grasp_index,
             frame_id,
+            None if note is None else note.ts,
+            self.scene_watch.epoch[0],
         )
 
     def reject(self, grasp: Grasp, plan_id: str, session: str, reason: str = "") -> None:
@@ -168,6 +212,7 @@ class Bridge(CellInputs):
                     "place or release it first"
                 )
             self.cell = self.cell.with_gripper(gripper)
+            self.scene_watch.cell = self.cell
             self.audit.append(
                 "state",
                 {

@@ -97,6 +97,21 @@ class RecordsSettings:
 
 
 @dataclass(frozen=True)
+class ApprovalSettings:
+    """When the bridge approves a plan of a camera frame (``[approval]``,
+    static/cells/default.toml; the rule: :mod:`robot_bridge.cycle.scene_watch`).
+
+    Attributes:
+        max_frame_age_s: a plan's frame must be younger than this, seconds.
+        depth_change_mm: a newer frame whose median depth change under an active cup's disc
+            (at the grasp or along the approach) exceeds this, millimetres, refuses the plan.
+    """
+
+    max_frame_age_s: float = 5.0
+    depth_change_mm: float = 5.0
+
+
+@dataclass(frozen=True)
 class CellConfig:
     """One robot cell.
 
@@ -115,6 +130,7 @@ class CellConfig:
         walls: bin walls.
         zenoh: network settings.
         records: how long the audit, command and planner records keep their rows.
+        approval: how old a plan's frame may be and how much the bin may change under it.
         reply_margin_s, valve_timeout_s, liveliness_wait_s: timeouts, seconds.
         seal_threshold_kpa: vacuum at or below which a cup holds a part.
     """
@@ -140,6 +156,7 @@ class CellConfig:
     walls: tuple[Wall, ...]
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
     records: RecordsSettings = field(default_factory=RecordsSettings)
+    approval: ApprovalSettings = field(default_factory=ApprovalSettings)
     reply_margin_s: float = 2.0
     valve_timeout_s: float = 2.0
     liveliness_wait_s: float = 5.0
@@ -232,6 +249,15 @@ class CellConfig:
                 raise CellConfigError(
                     f"{source} records.{key}: found {getattr(records, key)!r}, expected > 0"
                 )
+        approval = ApprovalSettings(
+            max_frame_age_s=get("approval", "max_frame_age_s", float, 5.0),
+            depth_change_mm=get("approval", "depth_change_mm", float, 5.0),
+        )
+        for key in ("max_frame_age_s", "depth_change_mm"):
+            if not getattr(approval, key) > 0:
+                raise CellConfigError(
+                    f"{source} approval.{key}: found {getattr(approval, key)!r}, expected > 0"
+                )
         cfg = cls(
             name=name,
             urdf=urdf,
@@ -259,6 +285,7 @@ class CellConfig:
             walls=tuple(walls),
             zenoh=zs,
             records=records,
+            approval=approval,
             reply_margin_s=get("timeouts", "reply_margin_s", float, 2.0),
             valve_timeout_s=get("timeouts", "valve_s", float, 2.0),
             liveliness_wait_s=get("timeouts", "liveliness_wait_s", float, 5.0),

@@ -14,12 +14,14 @@ from console.session.operator_session import LOCAL
 from planner import MulticupError
 
 
-def test_freshness_warns_when_the_frame_or_the_plan_is_stale() -> None:
-    assert "no frame yet" in freshness_text(None, None, None, None)
-    ok = freshness_text(0.3, "f2", "f2", 0.4)
-    assert "0.3 s old" in ok and "STALE" not in ok
-    assert "STALE" in freshness_text(5.0, "f2", "f2", 5.1)
-    assert "older frame" in freshness_text(0.2, "f1", "f2", 0.9)
+def test_freshness_shows_the_frame_age_and_the_bridges_answer() -> None:
+    assert "no frame yet" in freshness_text(None, None, None)
+    ok = freshness_text(0.3, 0.4, "")
+    assert "0.3 s old" in ok and "approvable" in ok and "NOT" not in ok
+    assert "sent nothing for 5.0 s" in freshness_text(5.0, 5.1, "")
+    no = freshness_text(0.2, 0.9, "plan's frame f1 was captured before the last pick's place")
+    assert "NOT APPROVABLE" in no and "last pick's place" in no
+    assert "approvable" not in freshness_text(0.2, None, None)
 
 
 def test_live_console_plans_frames_and_the_stream_shows_the_pick(tmp_path: Path) -> None:
@@ -44,20 +46,21 @@ def test_live_console_plans_frames_and_the_stream_shows_the_pick(tmp_path: Path)
         app.arbiter.request(LOCAL)
         with pytest.raises(MulticupError, match="live"):
             app.set_scene_source("builtin:two_boxes")
-        # Approve the newest plan (wait until the plan on screen is of the newest frame; the
-        # camera is slow here so that planning keeps up even on a loaded machine).
+        # Approve the plan on screen once the bridge would (its frame is seconds old at most,
+        # the camera is slow here so that planning keeps up even on a loaded machine).
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             v = app.view
-            if v.frame_id == app.bridge.latest_frame_id and not app.session.cycle_running():
-                try:
-                    approval = app.approve(None)
-                    break
-                except Exception as exc:  # a newer frame came in between: try the next plan
-                    assert "stale" in str(exc), exc
+            if (
+                v.frame_id is not None
+                and app.bridge.approvability(v.frame_id) == ""
+                and not app.session.cycle_running()
+            ):
+                approval = app.approve(None)
+                break
             time.sleep(0.05)
         else:
-            raise AssertionError("no plan of the newest frame to approve")
+            raise AssertionError("no approvable plan of a frame")
         app.cycle_thread.join(60)
         assert app.last_report is not None and app.last_report.ok, app.last_report.reason
         rec = app.audit.events(kind="approval", command_id=approval)[0]

@@ -236,7 +236,7 @@ def test_the_camera_shows_the_bin_after_objects_leave(tmp_path: Path, monkeypatc
             w.close()
 
 
-def test_an_approval_of_a_stale_frame_is_refused(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+def test_an_approval_names_a_frame_the_bridge_has_seen(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     from robot_bridge.audit import AuditLog
     from robot_bridge.bridge import Bridge
     from robot_bridge.errors import ApprovalError
@@ -258,6 +258,11 @@ def test_an_approval_of_a_stale_frame_is_refused(tmp_path: Path, monkeypatch) ->
                     time.sleep(0.01)
                 assert bridge.latest_frame_id == frame_id
 
+            # A frame is approvable only with the arm's state from before its capture.
+            assert bridge.wait_ready(5.0)
+            end = time.monotonic() + 5
+            while bridge.arm_state is None and time.monotonic() < end:
+                time.sleep(0.02)
             # The bridge's frame subscription reaches the router a moment after it starts:
             # publish until it sees a frame (one sent before is lost for it, as for any
             # subscriber that joins late).
@@ -269,11 +274,15 @@ def test_an_approval_of_a_stale_frame_is_refused(tmp_path: Path, monkeypatch) ->
                     first = sim.camera.publish_now()
             seen(first)
             assert bridge.approve(grasp, "p1", "s", "op", frame_id=first)
+            # A newer frame of the unchanged bin leaves the older plan approvable (issue 31);
+            # a frame the bridge never saw is refused.
             newer = sim.camera.publish_now()
             seen(newer)
-            with pytest.raises(ApprovalError, match="stale"):
-                bridge.approve(grasp, "p2", "s", "op", frame_id=first)
-            assert any("stale" in e.payload["reason"] for e in bridge.audit.events(kind="fault"))
-            assert bridge.approve(grasp, "p3", "s", "op", frame_id=newer)
+            assert bridge.approve(grasp, "p2", "s", "op", frame_id=first)
+            with pytest.raises(ApprovalError, match="not one the bridge has seen"):
+                bridge.approve(grasp, "p3", "s", "op", frame_id="never-published")
+            reasons = [e.payload["reason"] for e in bridge.audit.events(kind="fault")]
+            assert any("never-published" in r for r in reasons)
+            assert bridge.approve(grasp, "p4", "s", "op", frame_id=newer)
         finally:
             bridge.close()

@@ -14,8 +14,10 @@ from robot_bridge.protocol.frames import DepthFrame, FrameError, decode_frame
 from robot_bridge.protocol.keys import Keys
 
 STALE_S = 2.0
-"""A frame older than this (seconds), or a plan of a frame that is not the newest, is stale:
-the console warns, and the bridge refuses to approve a plan of an older frame."""
+"""Seconds without a new frame after which the console says the camera has gone quiet. Whether
+a plan may be approved is the bridge's answer (:meth:`robot_bridge.bridge.Bridge.approvability`:
+scene epoch, arm clear of the view, the cell's ``[approval] max_frame_age_s``, no change under
+the cups), shown as it is."""
 
 
 class FrameFeed:
@@ -71,20 +73,19 @@ class FrameFeed:
             pass
 
 
-def freshness_text(
-    frame_age: float | None, plan_frame: str | None, latest: str | None, plan_age: float | None
-) -> str:
-    """One line: frame age, plan age and a warning when either is stale."""
+def freshness_text(frame_age: float | None, plan_age: float | None, refusal: str | None) -> str:
+    """One line: the newest frame's age, the plan's frame's age, and whether the bridge would
+    approve the plan on screen: ``refusal`` is its reason not to ("" when it would, None when
+    there is no plan of a frame)."""
     if frame_age is None:
         return "live: **no frame yet** from the camera"
     line = f"live: frame {frame_age:.1f} s old"
     if plan_age is not None:
         line += f" · plan {plan_age:.1f} s old"
-    warn = []
     if frame_age > STALE_S:
-        warn.append(f"the camera has sent nothing for {frame_age:.1f} s")
-    if plan_frame is not None and latest is not None and plan_frame != latest:
-        warn.append("the plan is of an older frame (re-planning)")
-    if warn:
-        line += " · **STALE: " + "; ".join(warn) + "**"
+        line += f" · **the camera has sent nothing for {frame_age:.1f} s**"
+    if refusal:
+        line += f" · **NOT APPROVABLE: {refusal}**"
+    elif refusal == "":
+        line += " · approvable"
     return line

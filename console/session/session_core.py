@@ -107,7 +107,7 @@ class SessionCore(ABC):
         self.held_pick: tuple[Grasp, PlanView] | None = None
         self.plan_times: list[float] = []
         # Live mode: the scene is the camera's newest frame (set_frame); each plan remembers
-        # the frame it was made from, and its approval names it (stale plans are refused).
+        # the frame it was made from, and its approval names it (approved by scene epoch).
         self.live = False
         self.frame: Any = None
         # The affordance map planned on: "scene" (the scene's own: the file's, or a generated

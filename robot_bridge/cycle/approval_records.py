@@ -20,7 +20,7 @@ if TYPE_CHECKING:
 def record_approval(
     audit: AuditLog,
     gripper: Gripper,
-    latest_frame: str,
+    frame_refusal: str,
     grasp: Grasp,
     plan_id: str,
     scene_id: str,
@@ -28,16 +28,14 @@ def record_approval(
     mode: str,
     grasp_index: int | None,
     frame_id: str | None,
+    frame_ts: float | None = None,
+    scene_epoch: float | None = None,
 ) -> str:
     """Record the approval of ``grasp`` (camera frame) planned for ``gripper``; returns the
-    approval id. Refused for a grasp of another gripper, and, when ``frame_id`` names the
-    plan's camera frame, for a plan older than ``latest_frame`` ("" when none was seen)."""
-    mismatch = gripper_mismatch(grasp, gripper)
-    if not mismatch and frame_id is not None and latest_frame and frame_id != latest_frame:
-        mismatch = (
-            f"the plan is stale: it came from frame {frame_id}, the camera has published "
-            f"frame {latest_frame} since; approve a plan of the newest frame"
-        )
+    approval id. Refused for a grasp of another gripper, and with ``frame_refusal`` (why the
+    plan's camera frame ``frame_id`` is not approvable, :mod:`robot_bridge.cycle.scene_watch`;
+    "" when it is). The record keeps the frame's capture time and the scene epoch."""
+    mismatch = gripper_mismatch(grasp, gripper) or frame_refusal
     if mismatch:
         audit.append(
             "fault",
@@ -56,6 +54,8 @@ def record_approval(
             "gripper": {"name": gripper.name, "digest": getattr(gripper, "digest", "")},
             "scene_id": scene_id,
             "frame_id": frame_id,
+            "frame_ts": frame_ts,
+            "scene_epoch": scene_epoch,
             "mode": mode,
         },
         plan_id=plan_id,

@@ -1,6 +1,7 @@
 """What the bridge hears from the cell, kept current by Zenoh subscriptions: the controllers'
 liveliness, the arm and valve states, e-stops (a release only from the release key,
-:mod:`robot_bridge.network.estop`) and the camera's newest frame id; the abort flag
+:mod:`robot_bridge.network.estop`), the camera's newest frame id and, for approvals, the arm's
+recent states and the camera's recent frames (:mod:`robot_bridge.cycle.scene_watch`); the abort flag
 that a lost controller or an e-stop raises for the running sequence; and the cups that hold a
 part (:mod:`robot_bridge.cycle.held_cups`). Every change goes to the bridge's ``listeners``.
 
@@ -11,23 +12,28 @@ publications are ignored, never acted on.
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Callable
 from typing import Any
 
 from robot_bridge.audit import AuditLog
 from robot_bridge.cycle.held_cups import HeldCups
+from robot_bridge.cycle.scene_watch import FrameNote, SceneWatch
 from robot_bridge.errors import MessageError
 from robot_bridge.network.estop import obeyed
+from robot_bridge.protocol.frames import depth_preview
 from robot_bridge.protocol.keys import Keys
 from robot_bridge.protocol.messages import ArmState, EStop, ValveState, _load, decode_sample
 
 
 class CellInputs:
-    """The cell's state as published, for a subclass that sets ``audit`` and ``keys``."""
+    """The cell's state as published, for a subclass that sets ``audit``, ``keys`` and
+    ``scene_watch`` before it subscribes."""
 
     audit: AuditLog
     keys: Keys
+    scene_watch: SceneWatch
 
     def __init__(self) -> None:
         self.alive: dict[str, bool] = {"arm": False, "valve": False}
@@ -42,7 +48,7 @@ class CellInputs:
         # Cups switched on by the running sequence, and those of them that have reported a
         # part: the held ones are never switched off by a fault (issue 13).
         self.held_cups = HeldCups()
-        # The camera's newest frame: a plan from an older frame is stale and cannot be approved.
+        # The camera's newest frame id (what a plan request for "latest" gets).
         self._latest_frame = ""
 
     def _subscribe(self, session: Any) -> list[Any]:
@@ -56,6 +62,7 @@ class CellInputs:
             session.declare_subscriber(self.keys.estop, self._on_estop),
             session.declare_subscriber(self.keys.estop_release, self._on_estop),
             session.declare_subscriber(self.keys.camera_info, self._on_frame_info),
+            session.declare_subscriber(self.keys.camera_depth, self._on_frame),
         ]
 
     def _emit(self, what: str, data: Any) -> None:
@@ -84,6 +91,7 @@ class CellInputs:
         state = decode_sample(sample, ArmState)
         if state is not None:
             self.arm_state = state
+            self.scene_watch.note_arm(state)
             self._emit("arm_state", state)
 
     def _on_valve(self, sample: Any) -> None:
@@ -107,12 +115,22 @@ class CellInputs:
         try:
             d = _load(sample.payload.to_bytes())
             fid = d.get("frame_id") if isinstance(d, dict) else None
+            ts = d.get("ts") if isinstance(d, dict) else None
         except MessageError:
             return
         if not isinstance(fid, str) or not 0 < len(fid) <= 200:
             return
         with self._lock:
             self._latest_frame = fid
+        if isinstance(ts, int | float) and not isinstance(ts, bool) and math.isfinite(ts):
+            self.scene_watch.note_frame(FrameNote(fid, float(ts)))
+
+    def _on_frame(self, sample: Any) -> None:
+        try:
+            fid, ts, depth, K = depth_preview(sample.payload.to_bytes())
+        except MessageError:
+            return
+        self.scene_watch.note_frame(FrameNote(fid, ts, depth, K))
 
     @property
     def latest_frame_id(self) -> str:

@@ -91,6 +91,10 @@ class CycleHost(Protocol):
         :class:`~robot_bridge.errors.CycleStoppedError` when none comes."""
         ...
 
+    def scene_changed(self, cause: str) -> None:
+        """The bin changed now (a sequence moved something): plans of older frames are stale."""
+        ...
+
     def safe_state(self, seq: CycleRun, reason: str) -> str:
         """Bring the cell to the safe state after ``seq`` stopped; returns where the arm
         stopped (one line)."""

@@ -219,6 +219,9 @@ class Sequence:
             command_id=self.cycle_id,
             session=self.session,
         )
+        cause = self._scene_change(reason)
+        if cause:
+            b.scene_changed(cause)
         return CycleReport(
             not reason,
             tuple(self.steps),
@@ -230,6 +233,15 @@ class Sequence:
             stopped_at,
             self.kind,
         )
+
+    def _scene_change(self, reason: str) -> str:
+        """What this sequence did to the bin, as the scene epoch's cause ("" when nothing
+        moved: a pick refused before its first motion)."""
+        if self.kind == "pick":
+            if all(s.name in ("approval", "controllers", "reachability") for s in self.steps):
+                return ""
+            return f"the stopped pick {self.cycle_id}" if reason else "the last pick's place"
+        return f"the held part's {self.kind.split()[0]}"
 
     def _record_step(self, rep: StepReport) -> None:
         self.steps.append(rep)

@@ -87,8 +87,8 @@ RIGHTS: tuple[Right, ...] = (
     Right(
         ("bridge",),
         "subscribe",
-        ("arm/state", "valve/state", "estop", "estop/release", "camera/info"),
-        "what the bridge follows",
+        ("arm/state", "valve/state", "estop", "estop/release", "camera/info", "camera/depth"),
+        "what the bridge follows (frames: whether a plan's frame may be approved)",
     ),
     Right(("bridge",), "watch", ("alive/*",), "controllers' tokens"),
     Right(("arm", "valve"), "subscribe", ("estop", "estop/release"), "e-stops"),

@@ -255,3 +255,44 @@ def scene_from_frame(frame: DepthFrame) -> Any:
         T_world_camera=frame.T_world_camera,
         name=frame.scene or frame.frame_id,
     )
+
+
+def depth_preview(raw: bytes, max_side: int = 320) -> tuple[str, float, np.ndarray, np.ndarray]:
+    """A frame's id, capture time, depth and intrinsics, cheaply: the depth blob only (the
+    other fields are not touched), every ``s``-th pixel of each row and column so that no side
+    exceeds ``max_side``, as uint16 counts of 0.1 mm (0 = no reading), with ``K`` for those
+    pixels. Raises :class:`FrameError` for a malformed header or depth field."""
+    h = decode_header(raw)
+    w, hh, off = h["width"], h["height"], h["_offset"]
+    K = _matrix(h.get("K"), (3, 3), "K")
+    fields = h.get("fields")
+    if not isinstance(fields, list) or not fields or not isinstance(fields[0], dict):
+        raise FrameError("frame header.fields: expected a list of fields, depth first")
+    for f in fields:
+        if not isinstance(f, dict):
+            raise FrameError(f"frame header.fields: found {f!r}, expected objects")
+        dtype = f.get("dtype")
+        name = f.get("name")
+        if name == "depth" and dtype in DEPTH_DTYPES:
+            break
+        ch = f.get("channels", 1)
+        if dtype not in ("u1", "<u2", "<f4") or type(ch) is not int or ch not in (1, 3):
+            raise FrameError(f"frame field {name!r}: found dtype {dtype!r}, {ch!r} channels")
+        off += w * hh * ch * np.dtype(dtype).itemsize
+    else:
+        raise FrameError("frame: no depth field")
+    scale = f.get("scale", 1.0)
+    if isinstance(scale, bool) or not isinstance(scale, int | float) or not scale > 0:
+        raise FrameError(f"frame field depth.scale: found {scale!r}, expected > 0")
+    if off + w * hh * np.dtype(dtype).itemsize > len(raw):
+        raise FrameError(f"frame field depth: {w}x{hh} {dtype} do not fit in the payload")
+    s = max(1, math.ceil(max(w, hh) / max_side))
+    depth = np.frombuffer(raw, dtype=dtype, count=w * hh, offset=off).reshape(hh, w)[::s, ::s]
+    if dtype == "<u2" and math.isclose(scale, 0.0001):
+        counts = depth.astype(np.uint16)
+    else:
+        metres = np.nan_to_num(depth.astype(np.float64) * scale, nan=0.0, posinf=0.0)
+        counts = np.clip(np.rint(metres / 0.0001), 0, 65535).astype(np.uint16)
+    Ks = K.copy()
+    Ks[:2, :] /= s
+    return h["frame_id"], float(h["ts"]), counts, Ks
