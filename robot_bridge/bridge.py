@@ -82,9 +82,9 @@ class Bridge(CellInputs):
         self.recovery: Recovery | None = None
         self._cycle_lock = threading.Lock()
         # What the bin, the arm and the camera did lately: whether a plan's frame may be
-        # approved. What happened before this start is unknown, so it starts the scene epoch.
+        # approved. What happened before this start is unknown, so it starts the scene epoch
+        # (not recorded: the log shows the start by itself).
         self.scene_watch = SceneWatch(cell, self._flange_and_tcp())
-        self._record_epoch()
         self.session = open_session(cell.zenoh, "client", identity="bridge")
         self._subs = self._subscribe(self.session)
         self.estop_pub = estop_publisher(self.session, self.keys.estop)
@@ -109,15 +109,11 @@ class Bridge(CellInputs):
 
         return fk
 
-    def _record_epoch(self) -> None:
-        ts, cause = self.scene_watch.epoch
-        self.audit.append("state", {"what": "scene epoch", "ts": ts, "cause": cause}, sync=False)
-
     def scene_changed(self, cause: str) -> None:
         """The bin changed now (``cause``: "the last pick's place", ...): plans of frames
-        captured before are no longer approvable. Recorded."""
-        self.scene_watch.changed(cause)
-        self._record_epoch()
+        captured before are no longer approvable. Recorded (a ``state`` row)."""
+        ts = self.scene_watch.changed(cause)
+        self.audit.append("state", {"what": "scene epoch", "ts": ts, "cause": cause}, sync=False)
 
     def approvability(self, frame_id: str, grasp: Grasp | None = None) -> str:
         """Why a plan of camera frame ``frame_id`` (``grasp`` on it, camera frame) cannot be
