@@ -141,3 +141,26 @@ def test_the_depth_check_refuses_when_the_bin_changed_under_the_cups(tmp_path: P
         assert "the bin changed under the grasp" in why and "20.0 mm" in why, why
         with pytest.raises(ApprovalError, match="changed under the grasp"):
             bridge.approve(GRASP, "p1", "s", "op", frame_id=fid)
+
+
+def test_an_estop_during_a_cycle_makes_older_plans_stale(tmp_path: Path) -> None:
+    assert GRASP is not None
+    with cell_and_bridge(tmp_path, 10.0) as (sim, bridge):
+        fid = frame_after(sim, bridge, time.time())
+
+        def at_step(name: str) -> None:
+            if name == "approach":
+                bridge.estop("test", source="op")
+
+        aid = bridge.approve(GRASP, "p1", "s", "op", frame_id=fid)
+        report = bridge.execute(aid, GRASP, "p1", "s", "op", on_step_start=at_step)
+        assert not report.ok and "e-stop" in report.reason
+        causes = [
+            e.payload["cause"]
+            for e in bridge.audit.events(kind="state")
+            if e.payload.get("what") == "scene epoch"
+        ]
+        assert causes[0] == "an e-stop during a cycle" and causes[-1].startswith("the stopped pick")
+        with pytest.raises(ApprovalError, match="before the stopped pick"):
+            bridge.approve(GRASP, "p2", "s", "op", frame_id=fid)
+        bridge.release_estop("op")
