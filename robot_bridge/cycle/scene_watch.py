@@ -13,7 +13,9 @@ A plan of frame F is approvable while all of these hold (docs/robot-cell.md, App
 3. F is younger than ``max_frame_age_s`` (a dead camera's last frame goes stale);
 4. no newer frame the bridge holds shows the depth under an active cup's disc, at the grasp
    or along its approach from the pregrasp, changed by more than ``depth_change_mm`` (the
-   median absolute change over the disc's pixels, readings in both frames).
+   median absolute change over the disc's pixels, readings in both frames). It needs the
+   plan's frame's pixels (``camera/depth``); a frame the bridge knows only from its note on
+   ``camera/info`` is judged by 1-3 alone.
 
 Times: a frame's capture time is the camera's clock, an arm state's the arm controller's,
 the epoch and the age the bridge's; they must agree (NTP), as for the command window.
