@@ -165,7 +165,9 @@ class Sequence:
     # -- the loop ---------------------------------------------------------------------------
     def run(self, steps: list[tuple[str, Callable[[], str]]], start: dict[str, Any]) -> CycleReport:
         """Record the start, run ``steps`` in order, apply the safe state if one fails, record
-        the end. Never raises for cell failures: they are in the report."""
+        the end and, when anything moved, the new scene epoch (plans of older frames are no
+        longer approvable, :mod:`robot_bridge.cycle.scene_watch`). Never raises for cell
+        failures: they are in the report."""
         b = self.bridge
         b.audit.append(
             "cycle",
