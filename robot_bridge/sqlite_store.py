@@ -74,6 +74,14 @@ class Checkpointer:
     every ``maintain_every_s``, between checkpoints (the owner's pruning; it should return soon
     after ``stop`` is set). Its errors are dropped: a prune that fails is retried next time,
     and must never stop the checkpoints.
+
+    A passive checkpoint never shrinks the WAL, and under sustained load the writer seldom
+    finds it wholly checkpointed with no reader on it, which is when SQLite starts it over:
+    the soak benchmark (bench/soak.py) saw the audit's WAL grow 1.5x in 2,000 picks and go on
+    growing. So once the WAL file is over ``wal_limit_bytes`` after a checkpoint, the thread
+    runs a TRUNCATE checkpoint: it waits for the readers, holds new writers back for those
+    few milliseconds, and leaves the WAL empty. It happens once per that many bytes written,
+    never per commit.
     """
 
     def __init__(
@@ -84,8 +92,11 @@ class Checkpointer:
         max_commits: int = 300,
         maintain: Callable[[threading.Event], object] | None = None,
         maintain_every_s: float = 3600.0,
+        wal_limit_bytes: int = 8 * 2**20,
     ) -> None:
         db.execute("PRAGMA wal_autocheckpoint=0")
+        self.wal_path = Path(f"{path}-wal")
+        self.wal_limit_bytes = wal_limit_bytes
         self.idle_s = idle_s
         self.max_commits = max_commits
         self.maintain = maintain
@@ -128,12 +139,20 @@ class Checkpointer:
                     self._dirty.clear()
                 try:
                     self._conn.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchall()
+                    if self._wal_size() > self.wal_limit_bytes:
+                        self._conn.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchall()
                 except sqlite3.Error:  # busy (another process checkpoints): the next one will
                     pass
                 if self._maintain_due() == 0.0:
                     self._run_maintenance()
         finally:
             self._conn.close()
+
+    def _wal_size(self) -> int:
+        try:
+            return self.wal_path.stat().st_size
+        except OSError:  # no WAL yet
+            return 0
 
     def _maintain_due(self) -> float | None:
         """Seconds until the next maintenance (0 when due), None without one."""

@@ -54,6 +54,28 @@ def test_sustained_load_is_checkpointed_every_max_commits(tmp_path: Path) -> Non
     db.close()
 
 
+def test_a_wal_over_its_limit_is_emptied(tmp_path: Path) -> None:
+    """A passive checkpoint leaves the WAL file at its largest; over the limit, the next
+    checkpoint truncates it (bench/soak.py saw it grow without bound otherwise)."""
+    path = tmp_path / "w.db"
+    db = _writer(path)
+    ck = Checkpointer(path, db, idle_s=0.1, max_commits=10**6, wal_limit_bytes=256 * 2**10)
+    wal = Path(f"{path}-wal")
+    for i in range(300):  # about 1.2 MB of pages, faster than the idle checkpoint
+        db.execute("INSERT INTO t VALUES (?)", (i,))
+        db.execute("INSERT INTO t VALUES (zeroblob(4000))")
+        ck.committed()
+    grown = wal.stat().st_size
+    assert grown > 4 * ck.wal_limit_bytes
+    end = time.monotonic() + 10
+    while wal.stat().st_size > ck.wal_limit_bytes and time.monotonic() < end:
+        time.sleep(0.05)
+    assert wal.stat().st_size <= ck.wal_limit_bytes, (grown, wal.stat().st_size)
+    assert _rows_in_main_file(path, tmp_path) == 600  # nothing lost on the way
+    ck.close()
+    db.close()
+
+
 def test_no_checkpoint_runs_inside_a_commit(tmp_path: Path) -> None:
     path = tmp_path / "c.db"
     db = _writer(path)
