@@ -233,7 +233,10 @@ def test_closing_the_holders_page_stops_auto_mode_before_the_next_pick(
     assert [(a.session, a.payload["mode"]) for a in approvals] == [
         (f"browser-{holder_id} (auto)", "auto")
     ]
-    states = [e.payload for e in app.audit.events(kind="state")]
+    # The pick's end also records the bin's new scene epoch (approvals, #31): not this test's.
+    states = [
+        e.payload for e in app.audit.events(kind="state") if e.payload["what"] != "scene epoch"
+    ]
     assert {"what": "control lost", "client": holder_id}.items() <= states[-2].items()
     assert states[-1]["what"] == "mode" and states[-1]["mode"] == "manual"
     watcher.close()
